@@ -4,12 +4,13 @@ Between the ideal reference (double integrators) and JSBSim sits a third model t
 aircraft adds, and nothing else (issue #9):
 
 * the **envelope** guidance enforces, first as guidance's step 0 in the level frame of the track
-  (:func:`clip_level`), then in the path frame of each agent's velocity (t along the track,
-  e_chi across it to the right, e_up normal to t and up; :func:`cosim.control.guidance.path_axes`): the
-  along-track acceleration within the level-flight box [(T_min - D) / m, (T_max - D) / m] and the speed
-  envelope (V_min - V) / tau_v <= a_t <= (V_max - V) / tau_v (guidance's own rule, tau_v = 2 s; V_max is the
-  overspeed limit: the full-throttle top speed or ``flight.max_speed_mps``), the cross-track part within
-  g tan(mu_max), the vertical part within the load-factor range;
+  (:func:`clip_level`), then as its steps 1-4 in the path frame of each agent's velocity (t along the track,
+  e_chi across it to the right, e_up normal to t and up; :func:`cosim.control.guidance.path_axes`;
+  :func:`clip_to_envelope`): the speed envelope (V_min - V) / tau_v <= a_t <= (V_max - V) / tau_v
+  (guidance's own rule, tau_v = 2 s; V_max is the overspeed limit: the full-throttle top speed or
+  ``flight.max_speed_mps``), then the along-track acceleration thrust and drag give on the path,
+  [(T_min - D) / m, (T_max - D) / m] - g sin(gamma); in the normal plane the bank limit keeping the vertical
+  part and the load-factor range, which couples turning and height keeping near the stall margin;
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
   (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x;
 * the law's **sample-and-hold** at ``control.control_rate_hz``, the **lag compensation** of the own state
@@ -59,11 +60,8 @@ class PointMassEnvelope:
         ``(T_max - D) / m`` from JSBSim trims, :func:`cosim.flight.envelope.along_track_range`), interpolated
         in between and held beyond the ends.
     cross_mps2 : float
-        |cross-track| limit (the realised one of the identification: g tan(mu_max) less what the roll loop
-        gives up). The axes are clipped independently: coupling them through guidance's normal-plane rule
-        (bank limit keeping the vertical part, then the load-factor ceiling at the stall margin) made the
-        point masses lock at the speed floor in saturated acquisitions that JSBSim recovers from (ring5_vee,
-        seeds 4-7; paper.toml, seeds 1-6: worse on 8 of 10), so it is not applied.
+        |cross-track| limit in level flight (the realised one of the identification: g tan(mu_max) less what
+        the roll loop gives up); :func:`clip_to_envelope` limits the bank to atan(cross_mps2 / g).
     vertical_mps2 : tuple of float
         (down, up) realised limits of the identification.
     stall_speed_mps : float
@@ -211,26 +209,78 @@ def _path_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     return speed, t_hat, e_chi, e_gamma  # e_gamma points up (normal to t, in the vertical plane)
 
 
-def clip_to_envelope(a_path: np.ndarray, speed: np.ndarray, env: PointMassEnvelope | None
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """The command clipped to the box and speed envelope, and the ``(n, 4)`` flags (along, cross, vertical,
-    speed)."""
+def clip_to_envelope(a_path: np.ndarray, speed: np.ndarray, sin_gamma: np.ndarray, env: PointMassEnvelope | None,
+                     thrust_stop: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The path-frame command ``a_path`` ``(n, 3)`` (along, cross, up; m/s^2) limited as guidance's steps 1-4
+    limit it (:mod:`cosim.control.guidance`), and the ``(n, 4)`` flags (along, cross, vertical, speed).
+
+    Parameters
+    ----------
+    a_path : ndarray
+        ``(n, 3)`` command after guidance's step 0 (:func:`clip_level`).
+    speed, sin_gamma : ndarray
+        ``(n,)`` airspeed (m/s) and sine of the air-relative flight path angle.
+    env : PointMassEnvelope or None
+        None: no limit.
+    thrust_stop : ndarray, optional
+        ``(n,)`` sign of step 0's along-heading clip (:func:`clip_level`): +1 the law asked for more than
+        full thrust gives, -1 for more braking than drag gives; guidance then sets full or no thrust.
+
+    Notes
+    -----
+    Along the path, the speed envelope ``(V_min - V) / tau_v <= a_t <= (V_max - V) / tau_v`` comes first;
+    then thrust: guidance asks ``T = m (a_t + g sin gamma) + D``, so a thrust at a limit realises
+    ``(T_lim - D) / m - g sin gamma``, the level box shifted by gravity's share along the path (a descent
+    gains speed with the throttle closed). In the normal plane the required force per unit mass is
+    ``(a_cross, a_up + g cos gamma)``; its bank is limited to ``atan(cross limit / g)`` keeping the vertical
+    part, then its size to the load-factor range (``n_max(V)`` with the stall margin), which scales both
+    parts. So a UAV at the speed floor cannot turn at full bank and hold its height: JSBSim's Aerosonde at
+    18 m/s, with a 1.13 load ceiling, sinks 11 m in a 32 deg turn (paper.toml, UAV 1, 5-11 s). Clipped axis
+    by axis, the point masses held their height there and turned at full rate; and without gravity's share
+    along the path, a point mass sinking at the speed floor never regained speed.
+    """
     flags = np.zeros((a_path.shape[0], 4), dtype=bool)
     if env is None:
         return a_path, flags
-    out = a_path.copy()
-    box_lo, box_hi = env.along(speed)
+    out = np.empty_like(a_path)
+    sin_g = np.asarray(sin_gamma, dtype=float)
+    cos_g = np.sqrt(np.maximum(1.0 - sin_g * sin_g, 0.0))
+    out[:, 0], flags[:, 3] = _along(a_path[:, 0], speed, sin_g, env, thrust_stop)
+    out[:, 1], out[:, 2], flags[:, 1], flags[:, 2] = _normal(a_path[:, 1], a_path[:, 2], speed, cos_g, env)
+    flags[:, 0] = out[:, 0] != a_path[:, 0]
+    return out, flags
+
+
+def _along(a_t: np.ndarray, speed: np.ndarray, sin_g: np.ndarray, env: PointMassEnvelope,
+           thrust_stop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Along-track: the speed envelope, then the thrust range less gravity's share; returns ``(n,)`` the
+    acceleration and the speed-envelope flag."""
     floor = (env.min_speed_mps - speed) / SPEED_TIME_CONSTANT_S
     ceiling = (env.max_speed_mps - speed) / SPEED_TIME_CONSTANT_S
-    lo = np.maximum(box_lo, floor)
-    hi = np.maximum(np.minimum(box_hi, ceiling), lo)
-    flags[:, 3] = (out[:, 0] < floor) | (out[:, 0] > ceiling)
-    out[:, 0] = np.clip(out[:, 0], lo, hi)
-    out[:, 1] = np.clip(out[:, 1], -env.cross_mps2, env.cross_mps2)
+    sat_speed = (a_t < floor) | (a_t > ceiling)
+    box_lo, box_hi = env.along(speed)
+    lo, hi = box_lo - G0 * sin_g, np.maximum(box_hi, box_lo) - G0 * sin_g
+    along = np.minimum(np.maximum(np.minimum(np.maximum(a_t, floor), ceiling), lo), hi)
+    if thrust_stop is not None:  # step 0 clipped the law's demand: full thrust or none, unless the speed overrides
+        along = np.where((thrust_stop > 0) & ~sat_speed, hi, np.where((thrust_stop < 0) & ~sat_speed, lo, along))
+    return along, sat_speed
+
+
+def _normal(a_cross: np.ndarray, a_up: np.ndarray, speed: np.ndarray, cos_g: np.ndarray, env: PointMassEnvelope
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The normal plane: the bank limit keeping the vertical part, then the load-factor range; returns ``(n,)``
+    cross and up accelerations and the bank and load flags."""
     down, up = env.vertical(speed)
-    out[:, 2] = np.clip(out[:, 2], down, up)
-    flags[:, :3] = out[:, :3] != a_path[:, :3]
-    return out, flags
+    f_lo, f_hi = G0 + down, G0 + up  # the normal force's range per unit mass, n_min g and n_max(V) g
+    low = a_up + G0 * cos_g < f_lo
+    vertical = np.maximum(a_up + G0 * cos_g, f_lo)  # floored first: the bank must not flip in a push-over
+    bank_max = np.arctan(env.cross_mps2 / G0)
+    bank = np.arctan2(a_cross, vertical)
+    sat_bank = np.abs(bank) > bank_max
+    bank = np.minimum(np.maximum(bank, -bank_max), bank_max)
+    force = np.where(sat_bank, vertical / np.cos(bank), np.hypot(a_cross, vertical))
+    kept = np.minimum(np.maximum(force, f_lo), f_hi)
+    return kept * np.sin(bank), kept * np.cos(bank) - G0 * cos_g, sat_bank, low | (kept != force)
 
 
 def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMassEnvelope | None
@@ -242,14 +292,15 @@ def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMa
     vertical part within the vertical box (:mod:`cosim.control.guidance`, step 0). Clipped in the path frame
     only, a braking demand far beyond drag projects onto the path normal of a descending agent and steepens
     the dive: ring5_vee's point masses fell from 300 m to 25 m while JSBSim's held 275 m and converged.
-    Returns the clipped command and the ``(n, 3)`` flags (along, cross, vertical).
+    Returns the clipped command, the ``(n, 3)`` flags (along, cross, vertical) and the ``(n,)`` sign of the
+    along-heading clip (+1 above the box, -1 below it: the ``thrust_stop`` of :func:`clip_to_envelope`).
     """
     if env is None:
-        return u, np.zeros(u.shape, dtype=bool)
+        return u, np.zeros(u.shape, dtype=bool), np.zeros(u.shape[0])
     box_lo, box_hi = env.along(speed)
     down, up = env.vertical(speed)
     out, along_excess, sat_cross, sat_up = clip_level_box(u, track, box_lo, box_hi, env.cross_mps2, down, up)
-    return out, np.stack([along_excess != 0, sat_cross, sat_up], axis=1)
+    return out, np.stack([along_excess != 0, sat_cross, sat_up], axis=1), np.sign(along_excess)
 
 
 def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: np.ndarray, delay,
@@ -340,8 +391,8 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
             # guidance's step 0 (the level box along the ground track), then the air-relative path frame
-            boxed, level_flags = clip_level(u, p, speed, model.envelope)
-            cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, model.envelope)
+            boxed, level_flags, stop = clip_level(u, p, speed, model.envelope)
+            cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], model.envelope, stop)
             flags[:, :3] |= level_flags
             j = out_index[k]
             if j >= 0:

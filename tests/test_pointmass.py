@@ -1,13 +1,16 @@
 """The point-mass model's limits (cosim.pointmass) against guidance's, and the dive they must not cause.
 
-Truth used here: guidance's own step 0 (:meth:`cosim.control.guidance.Guidance._feasible`, a separate
-implementation the JSBSim runs fly) for the level box, and the geometry of a descending path: a horizontal
-braking demand has no vertical part, so once the box is applied level nothing may push the agent down.
+Truth used here: guidance itself (:class:`cosim.control.guidance.Guidance`, a separate implementation the
+JSBSim runs fly, written for bank, lift and thrust rather than accelerations): its step 0 for the level box,
+and the accelerations its bank, lift and thrust make for steps 1-4; and the geometry of a descending path: a
+horizontal braking demand has no vertical part, so once the box is applied level nothing may push the agent
+down.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from cosim.control.guidance import G0, Guidance, GuidanceLimits
 from cosim.pointmass import PointMassEnvelope, _path, _path_frame, clip_level, clip_to_envelope
@@ -38,7 +41,7 @@ def test_the_level_box_is_guidance_step_zero():
     limits = GuidanceLimits(np.deg2rad(BANK_DEG), N_MAX, N_MIN, THRUST_MAX_N)
     truth, along, cross, vertical = Guidance(limits)._feasible(u, v, np.full(n, DRAG_N), np.full(n, MASS_KG),
                                                                THRUST_MAX_N, None)
-    ours, flags = clip_level(u, v, speed, _envelope())
+    ours, flags, _ = clip_level(u, v, speed, _envelope())
     assert np.allclose(ours, truth, rtol=0, atol=1e-9)
     assert np.array_equal(flags[:, 0], along != 0) and np.array_equal(flags[:, 1], cross)
     assert np.array_equal(flags[:, 2], vertical)
@@ -55,9 +58,75 @@ def test_a_braking_demand_does_not_steepen_a_dive():
     v = 20.0 * np.array([[np.cos(gam), 0.0, -np.sin(gam)]])
     u = np.array([[-100.0, 0.0, 0.0]])
     speed, t_hat, e_chi, e_up = _path_frame(v)
-    path_only, _ = clip_to_envelope(_path(u, t_hat, e_chi, e_up), speed, env)
-    boxed, _ = clip_level(u, v, speed, env)
-    level_first, _ = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, env)
-    assert path_only[0, 2] == env.vertical_mps2[0]  # pushed down at the limit
+    sin_g = -t_hat[:, 2]
+    path_only, _ = clip_to_envelope(_path(u, t_hat, e_chi, e_up), speed, sin_g, env)
+    boxed, _, _ = clip_level(u, v, speed, env)
+    level_first, _ = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, sin_g, env)
+    # pushed down to the load-factor floor: the normal force n_min g
+    assert path_only[0, 2] == pytest.approx(N_MIN * G0 - G0 * np.cos(gam), abs=1e-12)
     along_box = DRAG_N / MASS_KG
     assert abs(level_first[0, 2]) <= along_box * np.sin(abs(gam)) + 1e-9
+
+
+def _random_flight(rng, n: int):
+    """``n`` commands (up to 300 m/s^2) and velocities (15-35 m/s, climbing and diving up to 40 deg)."""
+    u = rng.uniform(-300.0, 300.0, (n, 3)) * rng.uniform(0.0, 1.0, (n, 1)) ** 3  # many inside the box too
+    speed = rng.uniform(15.0, 35.0, n)
+    chi, gam = rng.uniform(-np.pi, np.pi, n), np.deg2rad(rng.uniform(-40.0, 40.0, n))
+    v = speed[:, None] * np.stack([np.cos(gam) * np.cos(chi), np.cos(gam) * np.sin(chi), -np.sin(gam)], axis=1)
+    return u, v
+
+
+def test_the_path_limits_make_the_accelerations_of_guidance_commands():
+    """Steps 1-4 in accelerations equal what guidance's bank, lift and thrust make: on 2000 random commands and
+    velocities, the along-track (T - D) / m - g sin(gamma) it reports, and the normal plane
+    L (sin mu, cos mu) / m - (0, g cos gamma) (thrust along the velocity: alpha not given). Guidance clips the
+    bank, then lift and thrust; the point-mass model clips accelerations: the two must meet, including the
+    coupling of bank and load factor and gravity's share along an inclined path."""
+    rng = np.random.default_rng(11)
+    n = 2000
+    u, v = _random_flight(rng, n)
+    env = _envelope()
+    limits = GuidanceLimits(np.deg2rad(BANK_DEG), N_MAX, N_MIN, THRUST_MAX_N)
+    cmd = Guidance(limits).command(u, v, np.full(n, DRAG_N), np.full(n, MASS_KG), min_speed_mps=env.min_speed_mps,
+                                   max_speed_mps=env.max_speed_mps)
+    speed, t_hat, e_chi, e_up = _path_frame(v)
+    sin_g = -t_hat[:, 2]
+    truth = np.stack([cmd.accel_along_mps2, cmd.lift_n * np.sin(cmd.bank_rad) / MASS_KG,
+                      cmd.lift_n * np.cos(cmd.bank_rad) / MASS_KG - G0 * np.sqrt(1 - sin_g**2)], axis=1)
+    boxed, _, stop = clip_level(u, v, speed, env)
+    ours, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, sin_g, env, stop)
+    assert np.allclose(ours, truth, rtol=0, atol=1e-9), np.abs(ours - truth).max(axis=0)
+    assert np.array_equal(flags[:, 3], cmd.sat_speed)
+    # the coupling is exercised: bank-limited and load-limited commands are both among the cases
+    assert 100 < flags[:, 1].sum() < n and 100 < flags[:, 2].sum() < n
+
+
+def test_at_full_bank_near_the_stall_margin_the_point_mass_sinks():
+    """Level at 1.1 times a 16 m/s stall speed, asked to turn hard and hold height: the load ceiling
+    (V / (1.05 V_s))^2 = 1.10 is below the 1 / cos(35 deg) = 1.22 a level 35 deg turn needs, so the bank is
+    kept and the vertical part falls short by g (1.10 cos 35 deg - 1)."""
+    env = PointMassEnvelope((5.0, 60.0), (-0.4, -0.4), (1.8, 1.8), G0 * np.tan(np.deg2rad(BANK_DEG)),
+                            (-(1 - N_MIN) * G0, (N_MAX - 1) * G0), 16.0, 17.6, 60.0, N_MAX)
+    speed = np.array([17.6])
+    ours, flags = clip_to_envelope(np.array([[0.0, 30.0, 0.0]]), speed, np.zeros(1), env)
+    ceiling = (17.6 / (1.05 * 16.0)) ** 2
+    bank = np.deg2rad(BANK_DEG)
+    assert ours[0, 1] == pytest.approx(ceiling * G0 * np.sin(bank), rel=1e-12)
+    assert ours[0, 2] == pytest.approx(G0 * (ceiling * np.cos(bank) - 1.0), rel=1e-12)
+    assert ours[0, 2] < -0.9 and flags[0, 1] and flags[0, 2]
+
+
+def test_a_descent_at_idle_gains_speed():
+    """Braking asked beyond drag on a 10 deg descent: guidance closes the throttle, and the path's share of
+    gravity, g sin 10 deg = 1.7 m/s^2, exceeds drag's 0.44 m/s^2: the point mass accelerates, as an aircraft
+    gliding down does."""
+    env = _envelope()
+    gam = np.deg2rad(-10.0)
+    v = 25.0 * np.array([[np.cos(gam), 0.0, -np.sin(gam)]])
+    u = np.array([[-50.0, 0.0, 0.0]])
+    speed, t_hat, e_chi, e_up = _path_frame(v)
+    boxed, _, stop = clip_level(u, v, speed, env)
+    ours, _ = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], env, stop)
+    assert ours[0, 0] == pytest.approx(-DRAG_N / MASS_KG - G0 * np.sin(gam), rel=1e-12)
+    assert ours[0, 0] > 1.2
