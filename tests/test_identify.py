@@ -127,11 +127,15 @@ def test_vaf_and_selection_rule():
     assert lti_fit.vaf(y, 0.5 * y) == pytest.approx(0.75)
     with pytest.raises(InputError):
         lti_fit.vaf(np.ones(10), np.zeros(10))
-    # the simpler model unless the next one gains 0.01 and removes a quarter of the residual
+    # the simpler model unless the next one removes a quarter of the residual, and never a fit at a bound
     assert select_model({"fopdt": 0.95, "sopdt": 0.955, "sopdt_zero": 0.956}) == "fopdt"
     assert select_model({"fopdt": 0.92, "sopdt": 0.96, "sopdt_zero": 0.962}) == "sopdt"
     assert select_model({"fopdt": 0.98, "sopdt": 0.983, "sopdt_zero": 0.9995}) == "sopdt_zero"
-    assert select_model({"fopdt": 0.994, "sopdt": 0.994, "sopdt_zero": 0.9975}) == "fopdt"
+    # near VAF 1 the gain is relative: 0.006 -> 0.0025 of residual is a better model, not noise
+    assert select_model({"fopdt": 0.994, "sopdt": 0.994, "sopdt_zero": 0.9975}) == "sopdt_zero"
+    assert select_model({"fopdt": 0.994, "sopdt": 0.994, "sopdt_zero": 0.9975},
+                        {"sopdt": True, "sopdt_zero": True}) == "fopdt"
+    assert select_model({"fopdt": 0.92, "sopdt": 0.96, "sopdt_zero": 0.99}, {"sopdt": True}) == "sopdt_zero"
 
 
 @pytest.mark.parametrize("kind, params", CASES)

@@ -47,21 +47,21 @@ Fit and selection (:func:`cosim.flight.lti_fit.fit`): per axis a first-order lag
 (``fopdt``), a second-order lag with dead time (``sopdt``) and a second-order model with a zero
 (``sopdt_zero``, a lag-lead), least squares on the multisine, VAF on the fit data and on the pulses.
 Starting from the ``fopdt``, the next model is chosen only when it gains clearly on the *validation*
-data: at least 0.01 of VAF and at least a quarter of the current choice's unexplained variance
-(:data:`SELECTION_RULE`). Every fit is kept in ``AxisResponse.alternatives``.
+data, relative to what the current choice leaves unexplained (at most 3/4 of its unexplained variance), and
+its fit did not end at a parameter bound (:data:`SELECTION_RULE`). Every fit is kept in
+``AxisResponse.alternatives``.
 
-Measured on the Aerosonde at 20 m/s, 300 m, on the 480 Hz FDM with the XML autopilot (the cache of
-this stop; tests/test_identify.py checks the cross-track total lag, 0.15-0.25 s, and its phase delay):
+Measured on the Aerosonde at 20 m/s, 300 m, on the 480 Hz FDM with the XML autopilot (tests/test_identify.py
+checks the cross-track total lag, 0.15-0.25 s, and its phase delay):
 
-* cross-track ``fopdt`` K 1.02, theta 0.088 s, T 0.098 s (validation VAF 0.993; ``sopdt`` 0.998, not by
-  enough to be chosen);
-* vertical ``fopdt`` K 0.96, theta 0.053 s, T 0.117 s (VAF 0.994; ``sopdt_zero`` 0.997, at its damping
-  bound);
-* along-track ``fopdt`` K 1.09, theta 0.025 s, T 0.192 s (VAF 0.996), where the lag-lead ``sopdt_zero``
-  (K 1.00, T_z 1.09 s, w 2.0 rad/s, zeta 1.14) reaches 0.9998: 26 times less unexplained variance, refused
-  by the rule's absolute 0.01. On lowgain_k3_designed it would bring the point-mass model's RMS distance to
-  JSBSim from 0.44 to 0.26 of the reference's; the rule stays as it is until the aircraft margins are
-  re-measured with it.
+* along-track ``sopdt_zero`` K 1.00, theta 0.001 s, w 2.04 rad/s, zeta 1.14, T_z 1.09 s (validation VAF
+  0.9998; ``fopdt`` 0.9958: 26 times the unexplained variance). Until version 3 the rule also asked for an
+  absolute gain of 0.01 VAF, which no model can show at 0.996, and kept the ``fopdt``; the lag-lead brings
+  the point-mass model's RMS distance to JSBSim from 0.57 to 0.37 of the reference's on lowgain_k3_designed;
+* cross-track ``sopdt`` K 1.02, theta 0.000 s, w 8.86 rad/s, zeta 0.78 (VAF 0.9979; ``fopdt`` 0.9933 with
+  theta 0.088 s, T 0.098 s);
+* vertical ``fopdt`` K 0.96, theta 0.053 s, T 0.117 s (VAF 0.994; ``sopdt`` and ``sopdt_zero`` end at their
+  damping bound, refused).
 
 On the 120 Hz FDM with the Python autopilot the cross-track fit was ``sopdt`` (theta 0.030 s, w 9.6 rad/s,
 zeta 0.65).
@@ -115,14 +115,15 @@ from cosim.scenario import DEFAULT_FDM_RATE_HZ as FDM_HZ
 #: identification should not pay for importing the co-simulation).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: Bump when the method changes (signals, fit, selection, envelope): cached results are then recomputed.
-IDENTIFY_VERSION = 2  # 2: commands and records at 120 Hz on a faster FDM
+IDENTIFY_VERSION = 3  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below
 
 #: Nominal excitation amplitudes (m/s^2) and their cap as a fraction of the smaller side of the box.
 AMPLITUDE_MPS2 = {"along": 0.3, "cross": 0.5, "vertical": 0.5}
 AMPLITUDE_BOX_FRACTION = 0.4
 MAX_ATTEMPTS = 3
-SELECTION_RULE = ("start from fopdt; move to the next model (sopdt, then sopdt_zero) when its validation VAF "
-                  "exceeds the current choice's by at least 0.01 and leaves at most 3/4 of its unexplained variance")
+SELECTION_RULE = ("start from fopdt; move to the next model (sopdt, then sopdt_zero) when its fit is not at a "
+                  "parameter bound and its validation data keep at most 3/4 of the current choice's unexplained "
+                  "variance")
 #: Bandwidth test: amplitude as a fraction of the smaller side of the box, frequency range, resolution.
 BANDWIDTH_BOX_FRACTION = 0.5
 BANDWIDTH_START_RAD_S, BANDWIDTH_MIN_RAD_S, BANDWIDTH_MAX_RAD_S = 2.0, 0.5, 32.0
@@ -345,13 +346,20 @@ def _mask(size: int, window: slice) -> np.ndarray:
     return mask
 
 
-def select_model(vaf_validation: dict[str, float]) -> str:
-    """The model :data:`SELECTION_RULE` picks from the validation VAF of each model (by name)."""
+def select_model(vaf_validation: dict[str, float], at_bound: dict[str, bool] | None = None) -> str:
+    """The model :data:`SELECTION_RULE` picks from the validation VAF of each model (by name) and whether its
+    fit ended at a parameter bound (a fit at a bound is a different model, not the one fitted: refused).
+
+    The gain is judged relative to what the current choice leaves unexplained, not in absolute VAF: at VAF
+    0.996 an absolute margin of 0.01 cannot be met, and the along-track lag-lead that leaves 1/26 of the
+    first-order lag's residual (the Aerosonde at 20 m/s) was refused by one.
+    """
+    at_bound = at_bound or {}
     names = [name for name in lti_fit.MODELS if name in vaf_validation]
     choice = names[0]
     for name in names[1:]:
         v, v0 = vaf_validation[name], vaf_validation[choice]
-        if v >= v0 + 0.01 and 1.0 - v <= 0.75 * (1.0 - v0):
+        if not at_bound.get(name, False) and 1.0 - v <= 0.75 * (1.0 - v0):
             choice = name
     return choice
 
@@ -379,7 +387,7 @@ def fit_axis(axis: str, command: np.ndarray, realised: np.ndarray, fit_window: s
         vaf_val[name] = lti_fit.vaf(realised[validation_window], f.predict(command, dt_s)[validation_window])
         alternatives[name] = {"params": dict(f.params), "vaf_fit": f.vaf_fit, "vaf_validation": vaf_val[name],
                               "at_bound": f.at_bound}
-    kind = select_model(vaf_val)
+    kind = select_model(vaf_val, {name: bool(f.at_bound) for name, f in fits.items()})
     p = fits[kind].params
     return AxisResponse(axis=axis, kind=kind, gain=p["gain"], dead_time_s=p["dead_time_s"],
                         time_constant_s=p.get("time_constant_s"),
