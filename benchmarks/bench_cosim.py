@@ -16,6 +16,11 @@ every ratio within the same run (the machine may be shared, so each time is the 
   worker processes), and ``shard_speedup`` = cosim_wall_s / sharded_s (wall times); ``shard_speedup_cpu`` =
   cosim_s / (the busiest process's CPU time), at most what free cores would give, which other users' jobs on
   a shared machine do not depress; ``bit_identical`` says whether both gave the same trajectory;
+* with sharding, the machine's own ceiling: ``bare_parallel_speedup``, the wall time of one process stepping the
+  whole fleet bare over that of W processes each stepping n / W aircraft bare at the same time (a fleet of
+  its own per process, started together). No lockstep, no Python at the control rate: what W cores give
+  JSBSim here at best (cores that share caches or a host give less than W). ``shard_efficiency`` =
+  shard_speedup / bare_parallel_speedup;
 * the top functions of a cProfile of the 10-UAV loop (share of the loop's own time).
 
 The one-process times are this process's CPU time (``time.process_time``): on a shared machine the wall
@@ -86,6 +91,43 @@ def bare(sc, autopilot: bool = True) -> float:
         setup.close()
 
 
+def _bare_wall(n: int, sim_s: float, fdm_rate_hz, start, conn) -> None:
+    """In a process of its own: trim a fleet of ``n``, wait for ``start``, step it bare; send the wall time."""
+    setup = prepare(swarm(n, sim_s, 1, fdm_rate_hz))
+    try:
+        runs = [ac.fdm.run for ac in setup.aircraft]
+        steps = round(sim_s * setup.scenario.flight.fdm_rate_hz)
+        start.wait()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            for run in runs:
+                run()
+        conn.send(time.perf_counter() - t0)
+    finally:
+        setup.close()
+
+
+def bare_parallel(n: int, sim_s: float, workers: int, fdm_rate_hz) -> tuple[float, float]:
+    """Wall times (s) of bare stepping: the fleet of ``n`` in one process, and ``workers`` processes each with
+    n / workers aircraft at the same time (the longest of them)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    result = []
+    for parts in ([n], [len(r) for r in np.array_split(np.arange(n), workers)]):
+        start = ctx.Barrier(len(parts) + 1)
+        pipes = [ctx.Pipe() for _ in parts]
+        procs = [ctx.Process(target=_bare_wall, args=(m, sim_s, fdm_rate_hz, start, child))
+                 for m, (_, child) in zip(parts, pipes, strict=True)]
+        for proc in procs:
+            proc.start()
+        start.wait()
+        result.append(max(parent.recv() for parent, _ in pipes))
+        for proc in procs:
+            proc.join()
+    return result[0], result[1]
+
+
 def cosim(sc, profile: bool = False):
     """``(CPU time, wall time of run_fleet (s), status, trajectory, profile or None, workers' CPU times)``."""
     setup = prepare(sc)
@@ -120,13 +162,14 @@ def case(n: int, args) -> dict:
     sc = swarm(n, args.sim_s, 1, args.fdm_rate_hz)
     shard = args.workers > 1 and n >= 2 * args.workers
     sharded_sc = swarm(n, args.sim_s, args.workers, args.fdm_rate_hz) if shard else None
-    bares, airframes, runs, sharded = [], [], [], []
+    bares, airframes, runs, sharded, parallel = [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that a busy spell of the machine hits every variant alike
         bares.append(bare(sc))
         airframes.append(bare(sc, autopilot=False))
         runs.append(cosim(sc))
         if shard:
             sharded.append(cosim(sharded_sc))
+            parallel.append(bare_parallel(n, args.sim_s, args.workers, args.fdm_rate_hz))
     b, b_air = min(bares), min(airframes)
     c, _, status, traj, *_ = min(runs, key=lambda r: r[0])
     wall = min(r[1] for r in runs)
@@ -148,6 +191,10 @@ def case(n: int, args) -> dict:
         row.update(workers=args.workers, sharded_s=round(s, 4), shard_speedup=round(wall / s, 3),
                    sharded_critical_cpu_s=round(critical, 4), shard_speedup_cpu=round(c / critical, 3),
                    sharded_status=s_status.kind, bit_identical=same(traj, s_traj))
+        one, split = min(r[0] for r in parallel), min(r[1] for r in parallel)
+        row.update(bare_wall_s=round(one, 4), bare_parallel_s=round(split, 4),
+                   bare_parallel_speedup=round(one / split, 3),
+                   shard_efficiency=round(wall / s / (one / split), 3))
     return row
 
 
