@@ -113,9 +113,22 @@ class PointMassEnvelope:
         return np.minimum(self.max_load_factor, (speed / (LOAD_STALL_FACTOR * self.stall_speed_mps)) ** 2)
 
     def vertical(self, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(down, up) at ``speed``: the realised box, the up side capped by the stall margin."""
+        """(down, up) at ``speed``: the realised box, the up side capped by the stall margin -- what a sustained
+        demand gets (the region of attraction's box, :func:`cosim.stability.region.envelope_box`)."""
         up = np.minimum(self.vertical_mps2[1], np.maximum((self.load_ceiling(speed) - 1.0) * G0, 0.0))
         return np.full_like(speed, self.vertical_mps2[0]), up
+
+    def flown_vertical(self, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(down, up) the point masses fly at ``speed``: the realised down side, and up to guidance's own
+        ceiling at the current airspeed, ``(n_max(V) - 1) g`` with the stall margin.
+
+        The identification's realised up limit (2.06 of 3.75 m/s^2 at 20 m/s) is that ceiling after the speed a
+        1.5 s pull-up loses, which the point mass loses itself; in flight JSBSim's Aerosonde realises 96 % of
+        the ceiling whenever guidance holds it there (paper.toml: 1.11 g at 17-20 m/s, 1.48 g at 20-24 m/s),
+        well above the 1.21 g of the realised limit, which made the point masses sink in turns at 30 m/s
+        that JSBSim's held level (RMS ratio to JSBSim over 23 flights 0.39 -> 0.35)."""
+        return (np.full_like(speed, self.vertical_mps2[0]),
+                np.maximum((self.load_ceiling(speed) - 1.0) * G0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -270,7 +283,7 @@ def _normal(a_cross: np.ndarray, a_up: np.ndarray, speed: np.ndarray, cos_g: np.
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The normal plane: the bank limit keeping the vertical part, then the load-factor range; returns ``(n,)``
     cross and up accelerations and the bank and load flags."""
-    down, up = env.vertical(speed)
+    down, up = env.flown_vertical(speed)
     f_lo, f_hi = G0 + down, G0 + up  # the normal force's range per unit mass, n_min g and n_max(V) g
     low = a_up + G0 * cos_g < f_lo
     vertical = np.maximum(a_up + G0 * cos_g, f_lo)  # floored first: the bank must not flip in a push-over
@@ -298,7 +311,7 @@ def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMa
     if env is None:
         return u, np.zeros(u.shape, dtype=bool), np.zeros(u.shape[0])
     box_lo, box_hi = env.along(speed)
-    down, up = env.vertical(speed)
+    down, up = env.flown_vertical(speed)
     out, along_excess, sat_cross, sat_up = clip_level_box(u, track, box_lo, box_hi, env.cross_mps2, down, up)
     return out, np.stack([along_excess != 0, sat_cross, sat_up], axis=1), np.sign(along_excess)
 

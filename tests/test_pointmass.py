@@ -130,3 +130,23 @@ def test_a_descent_at_idle_gains_speed():
     ours, _ = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], env, stop)
     assert ours[0, 0] == pytest.approx(-DRAG_N / MASS_KG - G0 * np.sin(gam), rel=1e-12)
     assert ours[0, 0] > 1.2
+
+
+def test_the_flown_ceiling_is_guidance_stall_margin_not_the_realised_limit():
+    """Step 0 with the stall margin binding and the identification's realised up limit (1 m/s^2) below it:
+    the point masses get guidance's own ceiling (n_max(V) = (V / (1.05 V_s))^2, given to guidance per agent),
+    while the sustained box of the region of attraction keeps the realised limit."""
+    rng = np.random.default_rng(5)
+    n = 400
+    u, v = _random_flight(rng, n)
+    stall = 14.0
+    lo, hi = -DRAG_N / MASS_KG, (THRUST_MAX_N - DRAG_N) / MASS_KG
+    env = PointMassEnvelope((5.0, 60.0), (lo, lo), (hi, hi), G0 * np.tan(np.deg2rad(BANK_DEG)),
+                            (-(1 - N_MIN) * G0, 1.0), stall, 5.0, 60.0, N_MAX)
+    speed = np.linalg.norm(v, axis=1)
+    limits = GuidanceLimits(np.deg2rad(BANK_DEG), N_MAX, N_MIN, THRUST_MAX_N)
+    truth, *_ = Guidance(limits)._feasible(u, v, np.full(n, DRAG_N), np.full(n, MASS_KG), THRUST_MAX_N,
+                                           (speed / (1.05 * stall)) ** 2)
+    ours, _, _ = clip_level(u, v, speed, env)
+    assert np.allclose(ours, truth, rtol=0, atol=1e-9)
+    assert np.all(env.vertical(speed)[1] <= 1.0) and np.any(env.flown_vertical(speed)[1] > 2.0)
