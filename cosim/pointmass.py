@@ -34,12 +34,12 @@ the ideal reference and JSBSim into the envelope's share, the lag's share and th
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
 
-from cosim.control.guidance import G0, clip_level_box
+from cosim.control.guidance import G0, clip_level_box, flight_angles, path_axes
 from cosim.results import Status, Trajectory
 
 AXES = ("along", "cross", "vertical")
@@ -47,6 +47,16 @@ AXES = ("along", "cross", "vertical")
 SPEED_TIME_CONSTANT_S = 2.0
 #: Flags recorded, named as JSBSim's so that the monitors read both alike.
 FLAG_OF_AXIS = {"along": "sat_thrust", "cross": "sat_bank", "vertical": "sat_load"}
+
+
+class FlownLimits(NamedTuple):
+    """:meth:`PointMassEnvelope.limits` at the agents' airspeeds, each ``(n,)`` (m/s^2): the level along-track
+    box and the flown vertical range (down, up)."""
+
+    along_lo: np.ndarray
+    along_hi: np.ndarray
+    down: np.ndarray
+    up: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -117,6 +127,13 @@ class PointMassEnvelope:
         demand gets (the region of attraction's box, :func:`cosim.stability.region.envelope_box`)."""
         up = np.minimum(self.vertical_mps2[1], np.maximum((self.load_ceiling(speed) - 1.0) * G0, 0.0))
         return np.full_like(speed, self.vertical_mps2[0]), up
+
+    def limits(self, speed: np.ndarray) -> FlownLimits:
+        """The speed-dependent limits the point masses fly at ``speed`` ``(n,)``, evaluated once for
+        :func:`clip_level` and :func:`clip_to_envelope`."""
+        along_lo, along_hi = self.along(speed)
+        down, up = self.flown_vertical(speed)
+        return FlownLimits(along_lo, along_hi, down, up)
 
     def flown_vertical(self, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(down, up) the point masses fly at ``speed``: the realised down side, and up to guidance's own
@@ -215,15 +232,14 @@ class _Lags:
 
 def _path_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Speed ``(n,)`` and the unit vectors t, e_chi, e_up ``(n, 3)`` (NED) of the velocities ``p``."""
-    from cosim.control.guidance import flight_angles, path_axes
-
     speed, chi, gam = flight_angles(p)
     t_hat, e_chi, e_gamma = path_axes(chi, gam)
     return speed, t_hat, e_chi, e_gamma  # e_gamma points up (normal to t, in the vertical plane)
 
 
 def clip_to_envelope(a_path: np.ndarray, speed: np.ndarray, sin_gamma: np.ndarray, env: PointMassEnvelope | None,
-                     thrust_stop: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     thrust_stop: np.ndarray | None = None, limits: FlownLimits | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """The path-frame command ``a_path`` ``(n, 3)`` (along, cross, up; m/s^2) limited as guidance's steps 1-4
     limit it (:mod:`cosim.control.guidance`), and the ``(n, 4)`` flags (along, cross, vertical, speed).
 
@@ -238,6 +254,8 @@ def clip_to_envelope(a_path: np.ndarray, speed: np.ndarray, sin_gamma: np.ndarra
     thrust_stop : ndarray, optional
         ``(n,)`` sign of step 0's along-heading clip (:func:`clip_level`): +1 the law asked for more than
         full thrust gives, -1 for more braking than drag gives; guidance then sets full or no thrust.
+    limits : FlownLimits, optional
+        ``env.limits(speed)`` if already evaluated.
 
     Notes
     -----
@@ -255,36 +273,35 @@ def clip_to_envelope(a_path: np.ndarray, speed: np.ndarray, sin_gamma: np.ndarra
     flags = np.zeros((a_path.shape[0], 4), dtype=bool)
     if env is None:
         return a_path, flags
+    lim = env.limits(speed) if limits is None else limits
     out = np.empty_like(a_path)
     sin_g = np.asarray(sin_gamma, dtype=float)
     cos_g = np.sqrt(np.maximum(1.0 - sin_g * sin_g, 0.0))
-    out[:, 0], flags[:, 3] = _along(a_path[:, 0], speed, sin_g, env, thrust_stop)
-    out[:, 1], out[:, 2], flags[:, 1], flags[:, 2] = _normal(a_path[:, 1], a_path[:, 2], speed, cos_g, env)
+    out[:, 0], flags[:, 3] = _along(a_path[:, 0], speed, sin_g, env, lim, thrust_stop)
+    out[:, 1], out[:, 2], flags[:, 1], flags[:, 2] = _normal(a_path[:, 1], a_path[:, 2], cos_g, env, lim)
     flags[:, 0] = out[:, 0] != a_path[:, 0]
     return out, flags
 
 
-def _along(a_t: np.ndarray, speed: np.ndarray, sin_g: np.ndarray, env: PointMassEnvelope,
+def _along(a_t: np.ndarray, speed: np.ndarray, sin_g: np.ndarray, env: PointMassEnvelope, lim: FlownLimits,
            thrust_stop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Along-track: the speed envelope, then the thrust range less gravity's share; returns ``(n,)`` the
     acceleration and the speed-envelope flag."""
     floor = (env.min_speed_mps - speed) / SPEED_TIME_CONSTANT_S
     ceiling = (env.max_speed_mps - speed) / SPEED_TIME_CONSTANT_S
     sat_speed = (a_t < floor) | (a_t > ceiling)
-    box_lo, box_hi = env.along(speed)
-    lo, hi = box_lo - G0 * sin_g, np.maximum(box_hi, box_lo) - G0 * sin_g
+    lo, hi = lim.along_lo - G0 * sin_g, np.maximum(lim.along_hi, lim.along_lo) - G0 * sin_g
     along = np.minimum(np.maximum(np.minimum(np.maximum(a_t, floor), ceiling), lo), hi)
     if thrust_stop is not None:  # step 0 clipped the law's demand: full thrust or none, unless the speed overrides
         along = np.where((thrust_stop > 0) & ~sat_speed, hi, np.where((thrust_stop < 0) & ~sat_speed, lo, along))
     return along, sat_speed
 
 
-def _normal(a_cross: np.ndarray, a_up: np.ndarray, speed: np.ndarray, cos_g: np.ndarray, env: PointMassEnvelope
+def _normal(a_cross: np.ndarray, a_up: np.ndarray, cos_g: np.ndarray, env: PointMassEnvelope, lim: FlownLimits
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The normal plane: the bank limit keeping the vertical part, then the load-factor range; returns ``(n,)``
     cross and up accelerations and the bank and load flags."""
-    down, up = env.flown_vertical(speed)
-    f_lo, f_hi = G0 + down, G0 + up  # the normal force's range per unit mass, n_min g and n_max(V) g
+    f_lo, f_hi = G0 + lim.down, G0 + lim.up  # the normal force's range per unit mass, n_min g and n_max(V) g
     low = a_up + G0 * cos_g < f_lo
     vertical = np.maximum(a_up + G0 * cos_g, f_lo)  # floored first: the bank must not flip in a push-over
     bank_max = np.arctan(env.cross_mps2 / G0)
@@ -296,8 +313,8 @@ def _normal(a_cross: np.ndarray, a_up: np.ndarray, speed: np.ndarray, cos_g: np.
     return kept * np.sin(bank), kept * np.cos(bank) - G0 * cos_g, sat_bank, low | (kept != force)
 
 
-def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMassEnvelope | None
-               ) -> tuple[np.ndarray, np.ndarray]:
+def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMassEnvelope | None,
+               limits: FlownLimits | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Guidance's step 0: the NED command ``u`` ``(n, 3)`` clipped to the box in the level frame of the track.
 
     The horizontal part along the heading of ``track`` (the ground velocity ``(n, 3)``) is held within the
@@ -307,13 +324,16 @@ def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMa
     the dive: ring5_vee's point masses fell from 300 m to 25 m while JSBSim's held 275 m and converged.
     Returns the clipped command, the ``(n, 3)`` flags (along, cross, vertical) and the ``(n,)`` sign of the
     along-heading clip (+1 above the box, -1 below it: the ``thrust_stop`` of :func:`clip_to_envelope`).
+    ``limits``: ``env.limits(speed)`` if already evaluated.
     """
     if env is None:
         return u, np.zeros(u.shape, dtype=bool), np.zeros(u.shape[0])
-    box_lo, box_hi = env.along(speed)
-    down, up = env.flown_vertical(speed)
-    out, along_excess, sat_cross, sat_up = clip_level_box(u, track, box_lo, box_hi, env.cross_mps2, down, up)
-    return out, np.stack([along_excess != 0, sat_cross, sat_up], axis=1), np.sign(along_excess)
+    lim = env.limits(speed) if limits is None else limits
+    out, along_excess, sat_cross, sat_up = clip_level_box(u, track, lim.along_lo, lim.along_hi, env.cross_mps2,
+                                                          lim.down, lim.up)
+    flags = np.empty(u.shape, dtype=bool)
+    flags[:, 0], flags[:, 1], flags[:, 2] = along_excess != 0, sat_cross, sat_up
+    return out, flags, np.sign(along_excess)
 
 
 def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: np.ndarray, delay,
@@ -404,8 +424,10 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
             # guidance's step 0 (the level box along the ground track), then the air-relative path frame
-            boxed, level_flags, stop = clip_level(u, p, speed, model.envelope)
-            cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], model.envelope, stop)
+            lim = None if model.envelope is None else model.envelope.limits(speed)
+            boxed, level_flags, stop = clip_level(u, p, speed, model.envelope, lim)
+            cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], model.envelope, stop,
+                                          lim)
             flags[:, :3] |= level_flags
             j = out_index[k]
             if j >= 0:

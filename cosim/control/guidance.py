@@ -154,9 +154,11 @@ def flight_angles(velocity_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 def path_axes(chi: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit vectors ``t``, ``e_chi``, ``e_gamma`` (NED), each ``(n, 3)``, of the path frame."""
     cc, sc, cg, sg = np.cos(chi), np.sin(chi), np.cos(gamma), np.sin(gamma)
-    t = np.stack([cg * cc, cg * sc, -sg], axis=-1)
-    e_chi = np.stack([-sc, cc, np.zeros_like(chi)], axis=-1)
-    e_gamma = np.stack([-sg * cc, -sg * sc, -cg], axis=-1)
+    shape = (*np.shape(cc), 3)
+    t, e_chi, e_gamma = np.empty(shape), np.zeros(shape), np.empty(shape)  # filled in place: np.stack cost more
+    t[..., 0], t[..., 1], t[..., 2] = cg * cc, cg * sc, -sg
+    e_chi[..., 0], e_chi[..., 1] = -sc, cc
+    e_gamma[..., 0], e_gamma[..., 1], e_gamma[..., 2] = -sg * cc, -sg * sc, -cg
     return t, e_chi, e_gamma
 
 
