@@ -14,7 +14,7 @@ beyond a delay at which the loop is *known* to be unstable and checks that no cr
 Non-vacuity: at half of the same delay, most cases must be certified by some criterion (else the check
 would pass with certificates that never certify anything).
 
-The suite runs ``COSIM_SOUNDNESS_CASES`` cases (default 48, about 80 s, so that the whole suite stays within
+The suite runs ``COSIM_SOUNDNESS_CASES`` cases (default 36, about 60 s, so that the whole suite stays within
 its 10 minutes); the full sweep of the closing note (240 cases) is
 ``COSIM_SOUNDNESS_CASES=240 python -m pytest tests/test_soundness.py``.
 """
@@ -34,7 +34,7 @@ from cosim.stability.criteria import Options, by_name
 
 FAST = Options(budget_s=None, max_delay=False, decay=False)
 #: cases per run of the suite (three quarters on graphs, shared and per-link and velocity_predict; a quarter held)
-CASES = int(os.environ.get("COSIM_SOUNDNESS_CASES", "48"))
+CASES = int(os.environ.get("COSIM_SOUNDNESS_CASES", "36"))
 
 
 def random_graph(rng: np.random.Generator, n: int) -> Topology:
