@@ -374,6 +374,20 @@ def test_cli_run_end_to_end_prints_the_key_figures(tmp_path, capsys):
         assert (out / name).is_file()
 
 
+def test_the_certificate_line_names_each_status_once():
+    """With nothing certified the line says so once and lists the criteria by status (it read "not certified;
+    not certified: jensen, small_gain")."""
+    from cosim.cli.run import certificate_line
+
+    crit = {"jensen": {"status": "not_certified"}, "small_gain": {"status": "not_certified"},
+            "paper": {"status": "not_applicable"}}
+    line = certificate_line({"loop": {"summary": "x"}, "criteria": crit})
+    assert line.count("not certified") == 1 and "certified by none" in line
+    assert line.endswith("not certified: jensen, small_gain; not applicable: paper")
+    crit["small_gain"]["status"] = "certified"
+    assert "certified by small_gain; not certified: jensen" in certificate_line({"loop": {}, "criteria": crit})
+
+
 def test_non_finite_state_and_ground_contact_are_divergences():
     from types import SimpleNamespace
 

@@ -67,7 +67,8 @@ def certificate_line(cert: dict[str, Any] | None) -> str | None:
         by_status.setdefault(c.get("status", "?"), []).append(name)
     loop = (cert.get("loop") or {}).get("summary", "")
     text = f"certificate of the flown loop ({loop}): "
-    text += f"certified by {', '.join(by_status['certified'])}" if by_status.get("certified") else "not certified"
+    # with nothing certified, the criteria that failed follow as "not certified: ..." (said once, not twice)
+    text += f"certified by {', '.join(by_status['certified'])}" if by_status.get("certified") else "certified by none"
     for status in ("not_certified", "not_applicable", "skipped"):
         if by_status.get(status):
             text += f"; {status.replace('_', ' ')}: {', '.join(by_status[status])}"
