@@ -26,7 +26,7 @@ JSBSim run. Not modelled: turbulence, gusts, the inner loops' sensors (see :func
 It is integrated at the FDM rate: the lag states exactly (zero-order hold of the command over a step,
 matrix exponentials precomputed), the dead time as a whole number of steps, and the kinematics
 p' = a, q' = p with the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs at 480 Hz takes
-about 6 s (57,600 steps of Python).
+about 7 s of CPU (57,600 steps of Python; 7.1-7.8 s measured on paper, ring5_vee and paper_wind).
 :class:`PointMassModel` says what is modelled; :func:`variants` gives the models that split the gap between
 the ideal reference and JSBSim into the envelope's share, the lag's share and the rest.
 """
@@ -302,8 +302,9 @@ def _normal(a_cross: np.ndarray, a_up: np.ndarray, cos_g: np.ndarray, env: Point
     """The normal plane: the bank limit keeping the vertical part, then the load-factor range; returns ``(n,)``
     cross and up accelerations and the bank and load flags."""
     f_lo, f_hi = G0 + lim.down, G0 + lim.up  # the normal force's range per unit mass, n_min g and n_max(V) g
-    low = a_up + G0 * cos_g < f_lo
-    vertical = np.maximum(a_up + G0 * cos_g, f_lo)  # floored first: the bank must not flip in a push-over
+    required = a_up + G0 * cos_g  # the normal force's vertical part per unit mass
+    low = required < f_lo
+    vertical = np.maximum(required, f_lo)  # floored first: the bank must not flip in a push-over
     bank_max = np.arctan(env.cross_mps2 / G0)
     bank = np.arctan2(a_cross, vertical)
     sat_bank = np.abs(bank) > bank_max
