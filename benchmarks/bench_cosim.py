@@ -93,7 +93,11 @@ def bare(sc, autopilot: bool = True) -> float:
 
 def _bare_wall(n: int, sim_s: float, fdm_rate_hz, start, conn) -> None:
     """In a process of its own: trim a fleet of ``n``, wait for ``start``, step it bare; send the wall time."""
-    setup = prepare(swarm(n, sim_s, 1, fdm_rate_hz))
+    try:
+        setup = prepare(swarm(n, sim_s, 1, fdm_rate_hz))
+    except BaseException:
+        start.abort()  # the parent's start.wait() raises instead of waiting for ever
+        raise
     try:
         runs = [ac.fdm.run for ac in setup.aircraft]
         steps = round(sim_s * setup.scenario.flight.fdm_rate_hz)
