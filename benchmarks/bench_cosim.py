@@ -3,8 +3,12 @@
 For each fleet size (grid formation, ring graph, random per-link delays, ideal network) this measures,
 every ratio within the same run (the machine may be shared, so each time is the best of ``--repeat``):
 
-* ``bare_s``: the same trimmed aircraft, autopilots engaged on trim-holding targets, stepped in lockstep
-  with ``fdm.run()`` only -- the fleet as the co-simulation flies it, without Python at the control rate;
+* ``bare_s``: the same trimmed aircraft, autopilots engaged on trim-holding targets, stepped with
+  ``fdm.run()`` only, on the co-simulation's schedule (each aircraft flies a control period's steps in one go,
+  then the next) -- the fleet as the co-simulation flies it, without Python at the control rate;
+* ``bare_lockstep_s``: the same, stepped one FDM step of every aircraft at a time (cosim's schedule until
+  December 2026; its results are bit-identical either way), and ``schedule_speedup`` = bare_lockstep_s / bare_s,
+  what the aircraft-major schedule gains from the CPU's caches;
 * ``bare_airframe_s``: the same with the autopilot system switched off (``ap/engaged = 0``): the airframe
   alone, the baseline of issue #11 before the autopilot moved into JSBSim;
 * ``cosim_s``: :func:`cosim.coordinator.run_fleet` in one process (network, law, guidance, targets at the
@@ -72,21 +76,34 @@ def swarm(n: int, sim_s: float, workers: int = 1, fdm_rate_hz: float | None = No
     })
 
 
-def bare(sc, autopilot: bool = True) -> float:
-    """Wall time (s) of stepping the trimmed fleet with ``fdm.run()`` for the scenario's duration."""
+def step_bare(runs: list, steps: int, chunk: int) -> None:
+    """``steps`` FDM steps of every aircraft with ``run()`` only: each aircraft flies ``chunk`` steps in one go,
+    then the next (``chunk`` = the control period is the co-simulation's own schedule; 1 is step by step)."""
+    for _ in range(steps // chunk):
+        for run in runs:
+            for _ in range(chunk):
+                run()
+
+
+def control_period_steps(sc) -> int:
+    """FDM steps per control period of the scenario."""
+    return max(1, round(sc.flight.fdm_rate_hz / sc.control.control_rate_hz))
+
+
+def bare(sc, autopilot: bool = True, chunk: int | None = None) -> float:
+    """CPU time (s) of stepping the trimmed fleet with ``fdm.run()`` for the scenario's duration, each
+    aircraft ``chunk`` steps at a time (default: the control period, as the co-simulation flies them)."""
     setup = prepare(sc)
     try:
         fdms = [ac.fdm for ac in setup.aircraft]
         if not autopilot:
             for fdm in fdms:
                 fdm["ap/engaged"] = 0
-        runs = [fdm.run for fdm in fdms]
-        steps = round(sc.duration_s * sc.flight.fdm_rate_hz)
+        chunk = control_period_steps(sc) if chunk is None else chunk
+        steps = round(sc.duration_s * sc.flight.fdm_rate_hz) // chunk * chunk
         t0 = time.process_time()
-        for _ in range(steps):
-            for run in runs:
-                run()
-        return time.process_time() - t0
+        step_bare([fdm.run for fdm in fdms], steps, chunk)
+        return (time.process_time() - t0) * round(sc.duration_s * sc.flight.fdm_rate_hz) / steps
     finally:
         setup.close()
 
@@ -99,13 +116,11 @@ def _bare_wall(n: int, sim_s: float, fdm_rate_hz, start, conn) -> None:
         start.abort()  # the parent's start.wait() raises instead of waiting for ever
         raise
     try:
-        runs = [ac.fdm.run for ac in setup.aircraft]
-        steps = round(sim_s * setup.scenario.flight.fdm_rate_hz)
+        chunk = control_period_steps(setup.scenario)
+        steps = round(sim_s * setup.scenario.flight.fdm_rate_hz) // chunk * chunk
         start.wait()
         t0 = time.perf_counter()
-        for _ in range(steps):
-            for run in runs:
-                run()
+        step_bare([ac.fdm.run for ac in setup.aircraft], steps, chunk)
         conn.send(time.perf_counter() - t0)
     finally:
         setup.close()
@@ -166,9 +181,10 @@ def case(n: int, args) -> dict:
     sc = swarm(n, args.sim_s, 1, args.fdm_rate_hz)
     shard = args.workers > 1 and n >= 2 * args.workers
     sharded_sc = swarm(n, args.sim_s, args.workers, args.fdm_rate_hz) if shard else None
-    bares, airframes, runs, sharded, parallel = [], [], [], [], []
+    bares, lockstep, airframes, runs, sharded, parallel = [], [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that a busy spell of the machine hits every variant alike
         bares.append(bare(sc))
+        lockstep.append(bare(sc, chunk=1))
         airframes.append(bare(sc, autopilot=False))
         runs.append(cosim(sc))
         if shard:
@@ -180,7 +196,9 @@ def case(n: int, args) -> dict:
     steps = round(sc.duration_s * sc.flight.fdm_rate_hz)
     row = {
         "n_uavs": n, "status": status.kind, "fdm_rate_hz": sc.flight.fdm_rate_hz,
-        "bare_s": round(b, 4), "bare_airframe_s": round(b_air, 4), "cosim_s": round(c, 4),
+        "bare_s": round(b, 4), "bare_lockstep_s": round(min(lockstep), 4),
+        "schedule_speedup": round(min(lockstep) / b, 3), "bare_airframe_s": round(b_air, 4),
+        "cosim_s": round(c, 4),
         "cosim_wall_s": round(wall, 4),
         "ratio": round(c / b, 3), "ratio_airframe": round(c / b_air, 3),
         "real_time_factor": round(args.sim_s / c, 2), "bare_real_time_factor": round(args.sim_s / b, 1),

@@ -114,18 +114,27 @@ class LocalShard:
         self._get, self._get_prev = getters(CONTROL_PROPERTIES), getters(_PREVIOUS)
         self._get_sample = getters(SAMPLE_PROPERTIES)
         self._set = [pm.get_node(name).set_double_value for pm in pms for name in TARGET_PROPERTIES]
+        width = len(_PREVIOUS)
+        self._get_prev_of = [self._get_prev[i * width:(i + 1) * width] for i in range(self.n)]
         self._prev = [g() for g in self._get_prev]
 
     def advance(self, steps: int) -> None:
-        """``steps`` FDM steps of every aircraft, in lockstep; the velocities before the last one are kept."""
-        runs = self._runs
-        for _ in range(steps - 1):
-            for run in runs:
+        """``steps`` FDM steps of every aircraft; the velocities before the last one are kept.
+
+        The aircraft meet only at the control rate (targets in, states out), so between two meetings each
+        flies its steps in one go, the next aircraft after it: the same states, bit for bit, as stepping the
+        fleet step by step, and each aircraft's working set stays in the CPU's caches for all its steps
+        (2-2.5x faster at 30-100 aircraft on this machine, ``benchmarks/bench_cosim.py``'s
+        ``bare_lockstep_s``)."""
+        if steps <= 0:
+            return
+        prev = []
+        for run, get_prev in zip(self._runs, self._get_prev_of, strict=True):
+            for _ in range(steps - 1):
                 run()
-        if steps > 0:
-            self._prev = [g() for g in self._get_prev]
-            for run in runs:
-                run()
+            prev.extend(g() for g in get_prev)
+            run()
+        self._prev = prev
 
     def raw(self, full: bool) -> np.ndarray:
         """``(n, CONTROL_WIDTH)`` or, if ``full``, ``(n, FULL_WIDTH)``: :data:`CONTROL_PROPERTIES`, the
@@ -143,7 +152,7 @@ class LocalShard:
 
     def close(self) -> None:
         """Drop the property nodes and close the aircraft (nodes first, then the instances)."""
-        self._get = self._get_prev = self._get_sample = self._set = self._runs = []
+        self._get = self._get_prev = self._get_sample = self._set = self._runs = self._get_prev_of = []
         for ac in self.aircraft:
             ac.close()
 
