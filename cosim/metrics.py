@@ -31,8 +31,10 @@ def formation_error(traj: Trajectory, scenario: Any) -> np.ndarray:
     return np.linalg.norm(errors(traj, scenario.offsets, q0, p0)[0], axis=-1)
 
 
-def settling_time(t: np.ndarray, signal: np.ndarray, threshold: float) -> float | None:
-    """First time after which ``signal`` (shape ``(T,)``) stays ``<= threshold`` to the end.
+def settling_time(t: np.ndarray, signal: np.ndarray, threshold: float, dwell_s: float = 0.0) -> float | None:
+    """First time after which ``signal`` (shape ``(T,)``) stays ``<= threshold`` to the end, if it stays there
+    for at least ``dwell_s`` seconds (the evidence that it settled rather than passed through) or was there
+    from the start; else None.
 
     NaN samples (a diverged run) count as outside the threshold.
     """
@@ -41,12 +43,13 @@ def settling_time(t: np.ndarray, signal: np.ndarray, threshold: float) -> float 
         return None
     if not outside.any():
         return float(t[0])
-    last_out = np.nonzero(outside)[0][-1]
-    return float(t[last_out + 1])
+    settled = float(t[np.nonzero(outside)[0][-1] + 1])
+    return settled if float(t[-1]) - settled >= dwell_s else None
 
 
 def trajectory_metrics(
-    traj: Trajectory, offsets: np.ndarray, q0: np.ndarray, p0: np.ndarray, tolerance_m: float
+    traj: Trajectory, offsets: np.ndarray, q0: np.ndarray, p0: np.ndarray, tolerance_m: float,
+    dwell_s: float = 0.0,
 ) -> dict[str, Any]:
     qbar, pbar = errors(traj, offsets, q0, p0)
     form = np.linalg.norm(qbar, axis=-1)  # (T, n)
@@ -60,7 +63,7 @@ def trajectory_metrics(
         "final_speed_error_mps": speed[last].tolist(),
         "final_along_track_error_m": _along_track(qbar[last], p0[last]).tolist(),
         "max_formation_error_m": float(np.nanmax(form)) if np.isfinite(form).any() else None,
-        "convergence_time_s": settling_time(traj.t, form.max(axis=1), tolerance_m),
+        "convergence_time_s": settling_time(traj.t, form.max(axis=1), tolerance_m, dwell_s),
         "convergence_time_1pct_s": settling_time(traj.t, eps, 0.01 * eps[0]),
         "final_rms_formation_error_m": final_rms(traj.t, form),
     }
@@ -111,8 +114,9 @@ def pairwise_distances(q: np.ndarray) -> np.ndarray:
     return np.linalg.norm(q[..., :, None, :] - q[..., None, :, :], axis=-1)
 
 
-def summarize(result: RunResult, tolerance_m: float = 1.0) -> dict[str, Any]:
-    """The summary stored in ``summary.json`` (besides status and certificate)."""
+def summarize(result: RunResult, tolerance_m: float = 1.0, dwell_s: float = 0.0) -> dict[str, Any]:
+    """The summary stored in ``summary.json`` (besides status and certificate); ``convergence_time_s`` counts
+    only a settling that lasted ``dwell_s`` (s) before the end (``monitors.settle_dwell_s``)."""
     sc = result.scenario
     q0, p0, _ = sc.reference_state(result.t)
     offsets = sc.offsets
@@ -122,13 +126,13 @@ def summarize(result: RunResult, tolerance_m: float = 1.0) -> dict[str, Any]:
         "n_agents": sc.agents.count,
         "tolerance_m": tolerance_m,
         "formation_distances_m": _upper(pairwise_distances(offsets)),
-        "reference": trajectory_metrics(result.reference, offsets, q0, p0, tolerance_m),
+        "reference": trajectory_metrics(result.reference, offsets, q0, p0, tolerance_m, dwell_s),
     }
     if result.jsbsim is not None:
-        out["jsbsim"] = trajectory_metrics(result.jsbsim, offsets, q0, p0, tolerance_m)
+        out["jsbsim"] = trajectory_metrics(result.jsbsim, offsets, q0, p0, tolerance_m, dwell_s)
         out["deviation"] = deviation(result.jsbsim, result.reference)
     if result.pointmass is not None:
-        out["pointmass"] = trajectory_metrics(result.pointmass, offsets, q0, p0, tolerance_m)
+        out["pointmass"] = trajectory_metrics(result.pointmass, offsets, q0, p0, tolerance_m, dwell_s)
         if result.jsbsim is not None:
             out["deviation_pointmass"] = deviation(result.jsbsim, result.pointmass)
             out["gap"] = gap_decomposition(result)

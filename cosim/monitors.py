@@ -49,7 +49,8 @@ the window's second half is at least 70 % of the first half's (not a decaying tr
 
 Outcome of a model (:func:`outcome_of`): ``failed`` / ``interrupted`` from how the run ended;
 ``diverged`` when a divergence or a stop event occurred; ``converged`` when the worst formation error
-settled below ``tolerance_m`` (and stayed) before the end; ``not_converged`` otherwise.
+settled below ``tolerance_m`` and stayed there for at least ``settle_dwell_s`` to the end (or the whole run);
+``not_converged`` otherwise (the reason says when the error entered the band too late to count).
 """
 
 from __future__ import annotations
@@ -380,13 +381,19 @@ def outcome_of(traj: Trajectory, scenario, status: Status, events: list[Event]) 
     tol = scenario.monitors.tolerance_m
     err = _formation_error(traj, scenario)
     worst = _worst(err)
-    settled = settling_time(traj.t, worst, tol)
+    dwell = float(scenario.monitors.settle_dwell_s)
+    settled = settling_time(traj.t, worst, tol, dwell)
     if settled is not None and settled < traj.t[-1]:
         return Outcome("converged", f"formation error below {tol:g} m from {settled:.2f} s", settled)
     final = float(worst[-1]) if np.isfinite(worst[-1]) else math.nan
     agent = int(np.nanargmax(err[-1])) if np.isfinite(err[-1]).any() else None
-    return Outcome("not_converged", f"formation error {final:.3g} m at the end, above {tol:g} m",
-                   float(traj.t[-1]), () if agent is None else (agent,),
+    entered = settling_time(traj.t, worst, tol)
+    if entered is not None and entered < traj.t[-1]:
+        reason = (f"formation error below {tol:g} m only from {entered:.2f} s, {traj.t[-1] - entered:.2f} s "
+                  f"before the end (monitors.settle_dwell_s = {dwell:g} s)")
+    else:
+        reason = f"formation error {final:.3g} m at the end, above {tol:g} m"
+    return Outcome("not_converged", reason, float(traj.t[-1]), () if agent is None else (agent,),
                    "fly longer, or check the gains against the aircraft's margin (cosim certify)")
 
 

@@ -3,7 +3,8 @@
 Every model a run flies (``reference``, ``pointmass``, ``jsbsim``) ends with one :class:`Outcome`:
 
 ``converged``
-    the run reached its end and the formation error settled below the tolerance (and stayed);
+    the run reached its end and the formation error settled below the tolerance and stayed there for at
+    least ``monitors.settle_dwell_s`` (10 s by default) to the end, or for the whole run;
 ``not_converged``
     the run reached its end, nothing unsafe happened, but the error did not settle;
 ``diverged``

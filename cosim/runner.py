@@ -130,5 +130,6 @@ def judge(result: RunResult, cert: dict[str, Any] | None, tolerance_m: float | N
 
     sc = result.scenario
     result.certificate = cert
-    result.summary = metrics.summarize(result, sc.monitors.tolerance_m if tolerance_m is None else tolerance_m)
+    result.summary = metrics.summarize(result, sc.monitors.tolerance_m if tolerance_m is None else tolerance_m,
+                                       sc.monitors.settle_dwell_s)
     judge_run(result, preflight_events(sc, cert))

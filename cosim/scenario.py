@@ -608,6 +608,11 @@ class MonitorsConfig(_Section):
 
     #: Convergence tolerance on the worst agent's formation error (m).
     tolerance_m: Pos = 1.0
+    #: A model converged only if its error stayed below the tolerance for at least this long (s) before the
+    #: end, or for the whole run: a dip into the band in the run's last seconds is no evidence that it
+    #: settled. Long against the law's slowest oscillation (periods of 3-9 s for gains near 1) and the ~3 s
+    #: correlation of the error in turbulence; raise it for slower loops.
+    settle_dwell_s: float = Field(default=10.0, ge=0)
     #: A loss of separation below ``flight.safety_distance_m``: ``record`` it and go on, or ``stop`` the flight.
     on_separation: Literal["record", "stop"] = "record"
     #: Divergence (cosim.monitors): window W (s); growth G of the error envelope per window in 2 consecutive

@@ -59,6 +59,33 @@ def test_settling_time_treats_nan_as_not_settled():
     assert metrics.settling_time(t, np.array([5, 0.5, 0.4, 0.3, np.nan]), 1.0) is None
 
 
+def test_settling_needs_the_dwell_unless_the_error_was_in_the_band_all_along():
+    t = np.arange(0.0, 30.01, 0.5)
+    dip = np.where(t < 28.0, 5.0, 0.5)  # enters the band 2 s before the end
+    assert metrics.settling_time(t, dip, 1.0) == 28.0
+    assert metrics.settling_time(t, dip, 1.0, dwell_s=10.0) is None
+    assert metrics.settling_time(t, dip, 1.0, dwell_s=2.0) == 28.0  # exactly the dwell is enough
+    assert metrics.settling_time(t, np.full(t.shape, 0.5), 1.0, dwell_s=100.0) == 0.0
+
+
+def test_a_dip_into_the_band_at_the_end_is_not_converged():
+    """The closed-form decay 20 e^{-0.5 t} enters the 1 m band at 2 ln 20 = 5.99 s of a 20 s run: converged
+    with the default 10 s dwell, not converged when the dwell asks for more than the 14 s it stayed."""
+    from cosim.monitors import outcome_of
+
+    sc, res = exact_formation_run(decay_rate=0.5)
+    status = Status("completed", time_s=20.0)
+    ok = outcome_of(res.reference, sc.model_copy(update={"monitors": sc.monitors.model_copy(
+        update={"tolerance_m": 1.0})}), status, [])
+    assert ok.status == "converged" and ok.time_s == pytest.approx(2 * np.log(20), abs=1 / 20)
+    strict = sc.model_copy(update={"monitors": sc.monitors.model_copy(update={"tolerance_m": 1.0,
+                                                                              "settle_dwell_s": 15.0})})
+    late = outcome_of(res.reference, strict, status, [])
+    assert late.status == "not_converged"
+    assert "only from 6.00 s" in late.reason and "settle_dwell_s = 15 s" in late.reason
+    assert metrics.summarize(res, 1.0, dwell_s=15.0)["reference"]["convergence_time_s"] is None
+
+
 def test_save_load_round_trip(tmp_path):
     offset = np.zeros((1, 3, 3))
     sc, res = exact_formation_run(jsb_offset=offset)
