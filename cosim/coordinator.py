@@ -4,11 +4,13 @@ The inner loops (bank, normal force, sideslip, airspeed rate) are the aircraft m
 autopilot system and run inside ``FGFDMExec.run()`` every FDM step (``flight.fdm_rate_hz``). Python
 touches the fleet only at events, the FDM steps k (t = k dt) where something happens::
 
-    fleet.advance(k - k_last)                  every aircraft flies the steps in between (inner loops inside)
+    fleet.advance(k - k_last)                  every aircraft flies the steps in between (inner loops inside;
+                                               one aircraft after the other: they meet only here)
     read the fleet (shared NED frame)          -> q, p (n, 3), the flight channels, the autopilot's measurements
     every broadcast tick: channel.broadcast(t, q, p)
     every control tick:   u = law(t, q^, p^, channel.receive(t))  (held between ticks: zero-order hold;
-                          q^, p^ the lag-compensated own state, see below)
+                          q^, p^ the lag-compensated own state, see below; per link, O(links), when
+                          the channel is ideal and fault-free: channel.receive_links, law.control_links)
                           guidance(u, measurements) -> wind-axis bank mu, lift L, thrust T, airspeed rate
                           -> the autopilot's targets (held until the next control tick)
     every output sample: record, then the per-sample checks (non-finite, ground, altitude floor, stall,
@@ -526,15 +528,23 @@ class _Guide:
         self.lead = float(sc.flight.lag_compensation_s)
         self.acc0 = np.broadcast_to(sc.reference_state(0.0)[2], (sc.agents.count, 3))
         self.inv_vs_load2 = 1.0 / (LOAD_STALL_FACTOR * setup.stall_speed_mps) ** 2  # n_max = (V / (1.05 V_s1))^2
+        # the O(links) path of the channel and the law when both list the same links (the O(n^2) view was a
+        # quarter of a 100-UAV run's Python)
+        ch, law = setup.channel, setup.law
+        self.per_link = np.array_equal(ch.link_rows, law.link_rows) and np.array_equal(ch.link_cols, law.link_cols)
 
     def law_output(self, t: float, k: int, q: np.ndarray, p: np.ndarray, acc: np.ndarray) -> np.ndarray:
         """``u`` ``(n, 3)`` (m/s^2) for the channel's view at ``t``; ``acc`` the realised acceleration."""
-        view = self.setup.channel.receive(t)
+        channel, law = self.setup.channel, self.setup.law
+        links = channel.receive_links(t) if self.per_link else None
+        view = channel.receive(t) if links is None else None
         if self.lead > 0:  # inner-loop lag compensation (module docstring)
             _, p_ref, u_ref = self.sc.reference_state(t)
             a = acc if k > 0 else self.acc0
             q, p = q + self.lead * (p - p_ref), p + self.lead * (a - u_ref)
-        return self.setup.law.control(t, q, p, view.q, view.p, view.send_time, view.active, view.adjacency)
+        if links is not None:
+            return law.control_links(t, q, p, links.q, links.p, links.send_time)
+        return law.control(t, q, p, view.q, view.p, view.send_time, view.active, view.adjacency)
 
     def targets(self, u: np.ndarray, q: np.ndarray, p: np.ndarray, s):
         """Guidance on what the aircraft measure (``q``, ``p`` the navigation solution, ``s`` the fleet's read

@@ -253,3 +253,48 @@ def test_channel_and_reference_simulator_give_the_same_views_on_0_d(history):
     # and the two options really differ there
     other = simulate(law, delay, q, p, 1.0, 0.01, t, history="constant" if history == "moving" else "moving")
     assert np.abs(other.u[0] - sim.u[0]).max() > 1.0
+
+
+@pytest.mark.parametrize("history", ["constant", "moving"])
+def test_the_per_link_view_and_law_equal_the_dense_ones(history):
+    """On a random graph with per-link random delays, Channel.receive_links gives exactly (bit for bit) what
+    receive gives on the links, and FormationLaw.control_links what control gives, to rounding (the O(links)
+    path the co-simulation flies)."""
+    from types import SimpleNamespace
+
+    from cosim.control.formation import FormationLaw, QuadraticReference
+    from cosim.network.delay import make_delay
+
+    rng = np.random.default_rng(7)
+    n = 12
+    upper = np.triu(rng.random((n, n)) < 0.3, 1)
+    adj = (upper | upper.T).astype(float) * rng.uniform(0.5, 2.0, (n, n))
+    adj = np.triu(adj, 1) + np.triu(adj, 1).T
+    cfg = SimpleNamespace(kind="random", max_delay_s=0.6, max_rate=0.4, per_link=True, correlation_time_s=2.0)
+    delay = make_delay(cfg, adj, np.random.default_rng(3))
+    ch = Channel(adj, delay, max_delay_s=0.6, semantics="ideal", broadcast_rate_hz=20.0, history=history)
+    ref = QuadraticReference(np.zeros(3), np.array([20.0, 0, 0]), np.array([0.0, 0.1, 0]))
+    law = FormationLaw(adj, 0.7, 1.3, rng.normal(0, 30, (n, 3)), ref)
+    assert np.array_equal(ch.link_rows, law.link_rows) and np.array_equal(ch.link_cols, law.link_cols)
+    rows, cols = ch.link_rows, ch.link_cols
+    q0, p0 = rng.normal(0, 50, (n, 3)), rng.normal(0, 3, (n, 3)) + np.array([20.0, 0, 0])
+    checked = 0
+    for k in range(60):
+        t = k / 20.0
+        ch.broadcast(t, q0 + t * p0 + np.sin(t + np.arange(n))[:, None], p0 + np.cos(t)[None])
+        for t_rx in (t, t + 0.02):  # at a broadcast, and between two (extrapolated past the newest)
+            links, dense = ch.receive_links(t_rx), ch.receive(t_rx)
+            assert links is not None
+            for got, want in ((links.q, dense.q[rows, cols]), (links.p, dense.p[rows, cols]),
+                              (links.send_time, dense.send_time[rows, cols])):
+                assert np.array_equal(got, want)
+            q, p = rng.normal(0, 50, (n, 3)), rng.normal(20, 3, (n, 3))
+            u_links = law.control_links(t_rx, q, p, links.q, links.p, links.send_time)
+            u_dense = law.control(t_rx, q, p, dense.q, dense.p, dense.send_time, dense.active, dense.adjacency)
+            # the law's sums run over E links instead of n entries per receiver: equal up to rounding
+            np.testing.assert_allclose(u_links, u_dense, rtol=0, atol=1e-12 * np.abs(u_dense).max())
+            checked += 1
+    assert checked == 120
+    packets = Channel(adj, delay, max_delay_s=0.6, semantics="packet", broadcast_rate_hz=20.0)
+    packets.broadcast(0.0, q0, p0)
+    assert packets.receive_links(0.0) is None  # packet semantics hold state: the dense path only

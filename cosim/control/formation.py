@@ -226,6 +226,12 @@ class FormationLaw:
         w[..., self._row_ids, :] = sums
         return w - self._ac
 
+    def control_links(self, t: float, q: np.ndarray, p: np.ndarray, q_recv: np.ndarray, p_recv: np.ndarray,
+                      t_send: np.ndarray) -> np.ndarray:
+        """:meth:`control` on every link of the law's graph, with the messages given per link
+        (:meth:`coupling_links`; e.g. :meth:`cosim.network.channel.Channel.receive_links`): ``(n, 3)``."""
+        return self._control_from(t, q, p, self.coupling_links(t, q_recv, p_recv, t_send), None, None)
+
     def control_from_coupling(self, t: np.ndarray | float, q: np.ndarray, p: np.ndarray,
                               coupling: np.ndarray, now: RefState | None = None, active: np.ndarray | None = None,
                               adjacency: np.ndarray | None = None) -> np.ndarray:

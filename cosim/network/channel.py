@@ -149,6 +149,7 @@ class Channel:
         mask = getattr(delay, "mask", None)
         carried = self.links if mask is None else self.links & np.asarray(mask, dtype=bool)
         self._link_rows, self._link_cols = np.nonzero(carried)
+        self.link_rows, self.link_cols = np.nonzero(self.links)  # the links of receive_links
         self._held = None  # packet semantics: NeighbourView held by the receivers
         self._faults = None if self.timeline is None else _FaultRules(self.timeline, self.links, delay, semantics)
 
@@ -171,7 +172,9 @@ class Channel:
             raise ValueError(f"broadcast at t = {t} s is not after the previous one at {self._t[-1]} s")
         if self.count == 0 and self.history == "moving":
             self._seed_straight_flight(t, np.asarray(q, dtype=float), np.asarray(p, dtype=float))
-        for buf in (self._t, self._q, self._p, self._arrival):
+        # (the (H, n, n) arrival ring is only read under packet semantics: shifting it is most of an ideal
+        # channel's broadcast at 100 UAVs)
+        for buf in (self._t, self._q, self._p) + ((self._arrival,) if self.semantics == "packet" else ()):
             buf[:-1] = buf[1:]
         self._t[-1] = t
         self._q[-1] = q
@@ -249,6 +252,25 @@ class Channel:
         return view._replace(active=self._active(t, view.send_time, never),
                              adjacency=None if self._faults is None else self._faults.weights(t))
 
+    def receive_links(self, t: float) -> NeighbourView | None:
+        """:meth:`receive` per link, at a cost O(links) instead of O(n^2): ``q``, ``p`` ``(E, 3)`` and
+        ``send_time`` ``(E,)`` for the links ``link_rows[e] <- link_cols[e]`` (receiver-major, as
+        ``np.nonzero(links)``), ``active`` and ``adjacency`` None. The same values as :meth:`receive` on those
+        links, bit for bit. None when that view is not the whole story -- packet semantics, a fault timeline,
+        a delay process that leaves links out, or a link past the stale timeout -- and the caller must use
+        :meth:`receive`."""
+        if self.count == 0:
+            raise ValueError("receive() before the first broadcast")
+        if self.semantics != "ideal" or self._faults is not None or not hasattr(self.delay, "tau_links"):
+            return None
+        rows, cols = self.link_rows, self.link_cols
+        if self._link_rows.size != rows.size:  # the delay process does not carry every link
+            return None
+        send = t - self.delay.tau_links(t, rows, cols)
+        if self.stale_timeout_s is not None and np.any(t - send > self.stale_timeout_s):
+            return None
+        return self.state_at(send, cols)
+
     def _active(self, t: float, send_time: np.ndarray, never: np.ndarray) -> np.ndarray:
         """``(n, n)`` bool: links of the planned graph with something delivered, no older than the timeout."""
         active = self.links.copy() if self._faults is None else self.timeline.topology_adjacency(t) > 0
@@ -257,19 +279,20 @@ class Channel:
             active &= (t - send_time) <= self.stale_timeout_s
         return active
 
-    def state_at(self, s: np.ndarray) -> NeighbourView:
-        """Sender j's interpolated state at times ``s[i, j]`` (s), shape ``(n, n)``; the send times
-        returned are ``s`` itself (ideal semantics)."""
+    def state_at(self, s: np.ndarray, senders: np.ndarray | None = None) -> NeighbourView:
+        """Sender j's interpolated state at times ``s[i, j]`` (s), shape ``(n, n)``, or, with ``senders``
+        (the shape of ``s``), sender ``senders[k]``'s at ``s[k]``; the send times returned are ``s`` itself
+        (ideal semantics)."""
         k0 = self.capacity - self.count
         times = self._t[k0:]
         q, p = self._q[k0:], self._p[k0:]
         s = np.asarray(s, dtype=float)
+        cols = self._cols if senders is None else senders
         if self.count == 1:
-            return self._extrapolate(q[0], p[0], times[0], s)
+            return self._extrapolate(q[0], p[0], times[0], s, cols)
         # clamp to the stored span; beyond the newest sample extrapolate linearly
         s_in = np.clip(s, times[0], times[-1])
         idx = np.clip(np.searchsorted(times, s_in, side="right") - 1, 0, self.count - 2)
-        cols = self._cols
         t0, t1 = times[idx], times[idx + 1]
         h = (t1 - t0)[..., None]
         x = ((s_in - t0)[..., None]) / h
@@ -289,9 +312,10 @@ class Channel:
             pi = np.where(ahead[..., None], p[-1, cols], pi)
         return NeighbourView(qi, pi, s.copy())
 
-    def _extrapolate(self, q, p, t0, s) -> NeighbourView:
+    @staticmethod
+    def _extrapolate(q, p, t0, s, cols) -> NeighbourView:
         dt = np.maximum(s - t0, 0.0)[..., None]
-        return NeighbourView(q[None] + dt * p[None], np.broadcast_to(p, (self.n, self.n, 3)).copy(), s.copy())
+        return NeighbourView(q[cols] + dt * p[cols], p[cols], s.copy())
 
     def _receive_packets(self, t: float) -> NeighbourView:
         held = self._held
