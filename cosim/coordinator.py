@@ -531,7 +531,9 @@ class _Guide:
         # the O(links) path of the channel and the law when both list the same links (the O(n^2) view was a
         # quarter of a 100-UAV run's Python)
         ch, law = setup.channel, setup.law
-        self.per_link = np.array_equal(ch.link_rows, law.link_rows) and np.array_equal(ch.link_cols, law.link_cols)
+        self.per_link = (hasattr(ch, "receive_links") and hasattr(law, "control_links")
+                         and np.array_equal(ch.link_rows, law.link_rows)
+                         and np.array_equal(ch.link_cols, law.link_cols))
 
     def law_output(self, t: float, k: int, q: np.ndarray, p: np.ndarray, acc: np.ndarray) -> np.ndarray:
         """``u`` ``(n, 3)`` (m/s^2) for the channel's view at ``t``; ``acc`` the realised acceleration."""
