@@ -9,8 +9,11 @@ aircraft adds, and nothing else (issue #9):
   :func:`clip_to_envelope`): the speed envelope (V_min - V) / tau_v <= a_t <= (V_max - V) / tau_v
   (guidance's own rule, tau_v = 2 s; V_max is the overspeed limit: the full-throttle top speed or
   ``flight.max_speed_mps``), then the along-track acceleration thrust and drag give on the path,
-  [(T_min - D) / m, (T_max - D) / m] - g sin(gamma); in the normal plane the bank limit keeping the vertical
-  part and the load-factor range, which couples turning and height keeping near the stall margin;
+  [(T_min - D) / m, (T_max - D) / m] - g sin(gamma), where D carries the induced drag of the load factor the
+  agent realises (the parabolic polar fitted to the trims, :func:`fit_drag_polar`: within 0.9 % of JSBSim's
+  own pull-up trims of the Aerosonde at 1.2 and 1.4 g, where level-flight drag is 5-20 % short); in the
+  normal plane the bank limit keeping the vertical part and the load-factor range, which couples turning and
+  height keeping near the stall margin;
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
   (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x;
 * the law's **sample-and-hold** at ``control.control_rate_hz``, the **lag compensation** of the own state
@@ -78,6 +81,13 @@ class PointMassEnvelope:
         1-g stall speed: the up limit never exceeds ((V / (1.05 V_s1))^2 - 1) g (guidance's stall margin).
     min_speed_mps, max_speed_mps : float
         Guidance's speed floor and the overspeed limit (full-throttle top speed).
+    max_load_factor : float
+        The scenario's load-factor limit.
+    induced_drag_m3ps4 : float
+        b of the 1-g induced drag per unit mass, ``D_i / m = b / V^2`` (m^3/s^4): the parabolic polar
+        ``D / m = a V^2 + b / V^2`` fitted to the trims' drag on the speed grid (:func:`fit_drag_polar`). A load
+        factor n adds ``(n^2 - 1) b / V^2`` of drag (:meth:`limits`): guidance asks thrust against the drag it
+        measures, which includes the turn's. 0: no induced drag (the box is that of level flight).
     """
 
     speeds_mps: tuple[float, ...]
@@ -89,6 +99,7 @@ class PointMassEnvelope:
     min_speed_mps: float
     max_speed_mps: float
     max_load_factor: float
+    induced_drag_m3ps4: float = 0.0
 
     @classmethod
     def from_identification(cls, response, scenario, points: int = 12) -> PointMassEnvelope:
@@ -107,9 +118,11 @@ class PointMassEnvelope:
         vertical = (max(realised["vertical"][0], env.vertical_mps2[0]), min(realised["vertical"][1],
                                                                            env.vertical_mps2[1]))
         fl = scenario.flight
-        return cls(tuple(speeds.tolist()), tuple(b[0] for b in boxes), tuple(b[1] for b in boxes), float(cross),
+        along_min = np.array([b[0] for b in boxes])
+        _, induced, _ = fit_drag_polar(speeds, -along_min)
+        return cls(tuple(speeds.tolist()), tuple(along_min.tolist()), tuple(b[1] for b in boxes), float(cross),
                    (float(vertical[0]), float(vertical[1])), lo_v / MIN_SPEED_STALL_FACTOR, lo_v, hi_v,
-                   float(fl.max_load_factor))
+                   float(fl.max_load_factor), float(induced))
 
     def along(self, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(min, max) along-track acceleration at the airspeeds ``speed`` ``(n,)``."""
@@ -128,10 +141,14 @@ class PointMassEnvelope:
         up = np.minimum(self.vertical_mps2[1], np.maximum((self.load_ceiling(speed) - 1.0) * G0, 0.0))
         return np.full_like(speed, self.vertical_mps2[0]), up
 
-    def limits(self, speed: np.ndarray) -> FlownLimits:
-        """The speed-dependent limits the point masses fly at ``speed`` ``(n,)``, evaluated once for
+    def limits(self, speed: np.ndarray, load_factor: np.ndarray | None = None) -> FlownLimits:
+        """The limits the point masses fly at ``speed`` ``(n,)`` and, if given, the load factor ``(n,)`` they
+        realise (the along-track box less the extra induced drag ``(n^2 - 1) b / V^2``), evaluated once for
         :func:`clip_level` and :func:`clip_to_envelope`."""
         along_lo, along_hi = self.along(speed)
+        if load_factor is not None and self.induced_drag_m3ps4 > 0:
+            extra = (load_factor * load_factor - 1.0) * (self.induced_drag_m3ps4 / (speed * speed))
+            along_lo, along_hi = along_lo - extra, along_hi - extra
         down, up = self.flown_vertical(speed)
         return FlownLimits(along_lo, along_hi, down, up)
 
@@ -146,6 +163,17 @@ class PointMassEnvelope:
         that JSBSim's held level (RMS ratio to JSBSim over 23 flights 0.39 -> 0.35)."""
         return (np.full_like(speed, self.vertical_mps2[0]),
                 np.maximum((self.load_ceiling(speed) - 1.0) * G0, 0.0))
+
+
+def fit_drag_polar(speeds_mps: np.ndarray, drag_per_mass_mps2: np.ndarray) -> tuple[float, float, float]:
+    """The parabolic polar of level flight at one density, ``D / m = a V^2 + b / V^2``, fitted by least squares
+    to drags per unit mass ``(k,)`` (m/s^2) at airspeeds ``(k,)`` (m/s): ``(a, b, worst relative residual)``.
+    ``b / V^2`` is the induced drag at 1 g (lift = weight: C_L^2 and so C_Di scale as 1 / V^4)."""
+    v = np.asarray(speeds_mps, dtype=float)
+    d = np.asarray(drag_per_mass_mps2, dtype=float)
+    basis = np.stack([v * v, 1.0 / (v * v)], axis=1)
+    (a, b), *_ = np.linalg.lstsq(basis, d, rcond=None)
+    return float(a), float(max(b, 0.0)), float(np.max(np.abs(basis @ np.array([a, b]) - d) / np.abs(d)))
 
 
 @dataclass(frozen=True)
@@ -424,8 +452,9 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 qh, ph = (qm + lead * (pm - p_ref), pm + lead * (acc - u_ref)) if lead > 0 else (qm, pm)
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
-            # guidance's step 0 (the level box along the ground track), then the air-relative path frame
-            lim = None if model.envelope is None else model.envelope.limits(speed)
+            # guidance's step 0 (the level box along the ground track), then the air-relative path frame; the
+            # thrust it asks is against the drag of the lift the agent realises now
+            lim = None if model.envelope is None else model.envelope.limits(speed, _load_factor(a_path, t_hat))
             boxed, level_flags, stop = clip_level(u, p, speed, model.envelope, lim)
             cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], model.envelope, stop,
                                           lim)
@@ -456,6 +485,13 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         status = Status("interrupted", reason="interrupted by the user", time_s=float(k * dt),
                         advice="the data up to the interruption are kept")
     return Trajectory(t_out, rec_q, rec_p, rec_u, ch), status
+
+
+def _load_factor(a_path: np.ndarray, t_hat: np.ndarray) -> np.ndarray:
+    """``(n,)`` load factor of the realised path accelerations ``(n, 3)`` (along, cross, up): the normal force
+    per unit mass, ``|(a_cross, a_up + g cos gamma)|``, over g (sin gamma = -t_hat_down)."""
+    cos_g = np.sqrt(np.maximum(1.0 - t_hat[:, 2] * t_hat[:, 2], 0.0))
+    return np.hypot(a_path[:, 1], a_path[:, 2] + G0 * cos_g) / G0
 
 
 def _path(u: np.ndarray, t_hat: np.ndarray, e_chi: np.ndarray, e_up: np.ndarray) -> np.ndarray:

@@ -150,3 +150,50 @@ def test_the_flown_ceiling_is_guidance_stall_margin_not_the_realised_limit():
     ours, _, _ = clip_level(u, v, speed, env)
     assert np.allclose(ours, truth, rtol=0, atol=1e-9)
     assert np.all(env.vertical(speed)[1] <= 1.0) and np.any(env.flown_vertical(speed)[1] > 2.0)
+
+
+def _pullup_drag_n(speed_mps: float, load_factor: float, altitude_m: float = 300.0) -> float:
+    """JSBSim's own trim of the Aerosonde in a steady pull-up at ``load_factor`` (``do_simple_trim`` 3, the
+    ``ic/targetNlf`` target): its aerodynamic drag (N)."""
+    import jsbsim
+
+    from cosim.coordinator import PROJECT_ROOT
+
+    fdm = jsbsim.FGFDMExec(str(PROJECT_ROOT), None)
+    fdm.set_debug_level(0)
+    try:
+        assert fdm.load_model("aerosonde")
+        fdm["ic/h-sl-ft"], fdm["ic/vt-fps"], fdm["ic/gamma-deg"] = altitude_m / 0.3048, speed_mps / 0.3048, 0.0
+        fdm["ic/targetNlf"] = load_factor
+        fdm.run_ic()
+        fdm["simulation/do_simple_trim"] = 3
+        assert fdm["accelerations/Nz"] == pytest.approx(load_factor, abs=0.01)
+        return abs(fdm["forces/fwx-aero-lbs"]) * 4.4482216152605
+    finally:
+        del fdm
+
+
+def test_the_induced_drag_of_a_load_factor_is_jsbsims_in_a_pull_up():
+    """The polar fitted to level trims (as :meth:`PointMassEnvelope.from_identification` fits it) predicts
+    the drag JSBSim trims in steady pull-ups at 1.2 and 1.4 g within 1 % (0.4-0.9 %), where the level-flight
+    drag is 5-20 % short; its parasite part is the XML's C_D0 = 0.043 (0.5 rho S C_D0 / m, rho = 1.1901 kg/m^3
+    at 300 m)."""
+    from cosim.coordinator import PROJECT_ROOT
+    from cosim.flight.envelope import _trim_forces, along_track_range
+    from cosim.pointmass import fit_drag_polar
+
+    speeds = np.linspace(18.0, 32.0, 12)
+    drag = np.array([-along_track_range("aerosonde", PROJECT_ROOT, 300.0, float(v))[0] for v in speeds])
+    a, b, worst = fit_drag_polar(speeds, drag)
+    assert worst < 0.01
+    mass = _trim_forces("aerosonde", str(PROJECT_ROOT), 300.0, 25.0)[1]
+    assert a == pytest.approx(0.5 * 1.1901 * 0.55 * 0.043 / mass, rel=0.01)
+    env = PointMassEnvelope(tuple(speeds), tuple(-drag), tuple(-drag + 1.0), 5.0, (-5.0, 5.0), 10.0, 17.0, 33.0,
+                            3.0, b)
+    for speed in (22.0, 28.0):
+        level = -env.along(np.array([speed]))[0][0] * mass
+        for n in (1.2, 1.4):
+            truth = _pullup_drag_n(speed, n)
+            predicted = -env.limits(np.array([speed]), np.array([n])).along_lo[0] * mass
+            assert predicted == pytest.approx(truth, rel=0.01), (speed, n)
+            assert truth - level > 0.05 * truth  # the load's drag is worth modelling
