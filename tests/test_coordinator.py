@@ -6,6 +6,7 @@ Flight tests are short (a few seconds of simulated time, 2-3 UAVs).
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -372,6 +373,20 @@ def test_cli_run_end_to_end_prints_the_key_figures(tmp_path, capsys):
     assert "jsbsim    converged" in err and "JSBSim" in err and "deviation" in err and "certificate" in err
     for name in ("timeseries.parquet", "summary.json", "scenario.toml", "provenance.json"):
         assert (out / name).is_file()
+    events = json.loads((out / "summary.json").read_text())["events"]
+    for e in events:  # every pre-flight warning reaches the terminal, not only summary.json
+        assert (f"warning: {e['message']}" in err) == (e["severity"] == "warning")
+
+
+def test_warnings_are_printed_and_other_events_are_not_warnings():
+    from types import SimpleNamespace
+
+    from cosim.cli.run import warning_lines
+    from cosim.outcomes import Event
+
+    events = [Event("preflight", "aircraft", 0.0, "warning", (), "the aircraft's margin 0.38 s is below d = 0.8 s"),
+              Event("separation", "jsbsim", 12.0, "safety", (0, 1), "UAVs 1 and 2 at 4 m")]
+    assert warning_lines(SimpleNamespace(events=events)) == ["warning: the aircraft's margin 0.38 s is below d = 0.8 s"]
 
 
 def test_the_certificate_line_names_each_status_once():

@@ -94,6 +94,12 @@ def outcome_lines(result: Any) -> list[tuple[bool, str]]:
 MAX_EVENT_LINES = 8
 
 
+def warning_lines(result: Any) -> list[str]:
+    """One line per pre-flight warning (the aircraft's margin below the delay bound, the initial state
+    outside the certified region, ...): they do not change the exit code, but the user should read them."""
+    return [f"warning: {e.message}" for e in result.events if e.severity == "warning"]
+
+
 @app.command()
 def run(
     scenario: Path = typer.Argument(..., help="Scenario TOML file."),
@@ -125,6 +131,8 @@ def run(
     cert = certificate_line(result.certificate)
     if cert:
         err_console.print(cert, markup=False, highlight=False)
+    for line in warning_lines(result):
+        err_console.print(line, style="yellow", markup=False, highlight=False)
     code = result.exit_code()
     kept = " (the data up to the interruption)" if code == EXIT_INTERRUPTED else ""
     err_console.print(f"wrote {out_dir}/{kept}", markup=False, highlight=False)
