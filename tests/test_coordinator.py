@@ -374,8 +374,8 @@ def test_cli_run_end_to_end_prints_the_key_figures(tmp_path, capsys):
     for name in ("timeseries.parquet", "summary.json", "scenario.toml", "provenance.json"):
         assert (out / name).is_file()
     events = json.loads((out / "summary.json").read_text())["events"]
-    for e in events:  # every pre-flight warning reaches the terminal, not only summary.json
-        assert (f"warning: {e['message']}" in err) == (e["severity"] == "warning")
+    for e in events:  # every warning reaches the terminal, not only summary.json
+        assert (f"{e['message']}" in err) or e["severity"] != "warning"
 
 
 def test_warnings_are_printed_and_other_events_are_not_warnings():
@@ -385,8 +385,11 @@ def test_warnings_are_printed_and_other_events_are_not_warnings():
     from cosim.outcomes import Event
 
     events = [Event("preflight", "aircraft", 0.0, "warning", (), "the aircraft's margin 0.38 s is below d = 0.8 s"),
-              Event("separation", "jsbsim", 12.0, "safety", (0, 1), "UAVs 1 and 2 at 4 m")]
-    assert warning_lines(SimpleNamespace(events=events)) == ["warning: the aircraft's margin 0.38 s is below d = 0.8 s"]
+              Event("separation", "jsbsim", 12.0, "safety", (0, 1), "UAVs 1 and 2 at 4 m"),
+              Event("separation", "reference", 1.85, "warning", (1, 3), "UAV 2 and UAV 4 4.89 m apart")]
+    assert warning_lines(SimpleNamespace(events=events)) == [
+        "warning: the aircraft's margin 0.38 s is below d = 0.8 s",
+        "warning: reference separation at 1.85 s: UAV 2 and UAV 4 4.89 m apart"]
 
 
 def test_the_certificate_line_names_each_status_once():

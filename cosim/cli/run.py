@@ -95,9 +95,12 @@ MAX_EVENT_LINES = 8
 
 
 def warning_lines(result: Any) -> list[str]:
-    """One line per pre-flight warning (the aircraft's margin below the delay bound, the initial state
-    outside the certified region, ...): they do not change the exit code, but the user should read them."""
-    return [f"warning: {e.message}" for e in result.events if e.severity == "warning"]
+    """One line per warning event: the pre-flight ones (the aircraft's margin below the delay bound, the
+    initial state outside the certified region, ...) and those of the ideal reference (a loss of separation of
+    the double integrators): they do not change the exit code, but the user should read them."""
+    return [f"warning: {e.message}" if e.kind == "preflight" else
+            f"warning: {e.model} {e.kind} at {e.time_s:.2f} s: {e.message}"
+            for e in result.events if e.severity == "warning"]
 
 
 @app.command()
