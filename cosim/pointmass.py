@@ -26,10 +26,11 @@ In a steady wind (``[environment]``) the envelope is air-relative: the path fram
 speed limits are on airspeed, as in guidance; the law and the network see ``[sensors.gnss]`` fixes as in the
 JSBSim run. Not modelled: turbulence, gusts, the inner loops' sensors (see :func:`fly_pointmass`).
 
-It is integrated at the FDM rate: the lag states exactly (zero-order hold of the command over a step,
-matrix exponentials precomputed), the dead time as a whole number of steps, and the kinematics
-p' = a, q' = p with the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs at 480 Hz takes
-about 7 s of CPU (57,600 steps of Python; 7.1-7.8 s measured on paper, ring5_vee and paper_wind).
+It is integrated at 120 Hz or a little more (:func:`integration_rate_hz`: the FDM rate divided down, every
+event of the loop on a step): the lag states exactly (zero-order hold of the command over a step, matrix
+exponentials precomputed), the dead time as a whole number of steps, and the kinematics p' = a, q' = p with
+the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs takes about 2.5 s of CPU (14,400 steps
+of Python; 8.3 s at the FDM's 480 Hz).
 :class:`PointMassModel` says what is modelled; :func:`variants` gives the models that split the gap between
 the ideal reference and JSBSim into the envelope's share, the lag's share and the rest.
 """
@@ -365,6 +366,33 @@ def clip_level(u: np.ndarray, track: np.ndarray, speed: np.ndarray, env: PointMa
     return out, flags, np.sign(along_excess)
 
 
+#: The point masses are integrated at no less than this rate (Hz): their lags are exact at any step (matrix
+#: exponentials), and over the 23 cached flights of the shipped scenarios 120 Hz instead of 480 Hz moved the
+#: RMS distance to JSBSim by at most 0.03 of the reference's (mean ratio 0.303 -> 0.295) and the convergence
+#: times by at most 0.25 s, for 3.3x less CPU (2.5 s instead of 8.3 s for 120 s of 3 UAVs).
+MIN_INTEGRATION_RATE_HZ = 120.0
+
+
+def integration_rate_hz(scenario) -> float:
+    """The point masses' step rate (Hz): the FDM rate divided by the largest whole k that keeps it at least
+    :data:`MIN_INTEGRATION_RATE_HZ` and puts every event of the loop on a step, as in the JSBSim run
+    (control, broadcast and output ticks, GNSS fixes and their latency); the FDM rate itself otherwise."""
+    fdm = float(scenario.flight.fdm_rate_hz)
+    periods = [1.0 / scenario.control.control_rate_hz, 1.0 / scenario.network.broadcast_rate_hz,
+               1.0 / scenario.integration.output_rate_hz]
+    gnss = scenario.sensors.gnss
+    if gnss is not None:
+        periods += [1.0 / gnss.rate_hz] + ([gnss.latency_s] if gnss.latency_s > 0 else [])
+
+    def on_steps(rate: float) -> bool:
+        return all(abs(x * rate - round(x * rate)) < 1e-9 for x in periods)
+
+    for k in range(int(fdm // MIN_INTEGRATION_RATE_HZ), 1, -1):
+        if on_steps(fdm / k) and on_steps(fdm):
+            return fdm / k
+    return fdm
+
+
 def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: np.ndarray, delay,
                   timeline=None, name: str = "pointmass", air: bool = True) -> tuple[Trajectory, Status]:
     """Fly the scenario's loop on point-mass agents from ``(q_init, p_init)`` (``(n, 3)`` each, m and m/s).
@@ -409,7 +437,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
 
     sc = scenario
     n = sc.agents.count
-    fdm = float(sc.flight.fdm_rate_hz)
+    fdm = integration_rate_hz(sc)
     dt = 1.0 / fdm
     steps = round(sc.duration_s * fdm)
     t_out = sc.integration.output_times(sc.duration_s)
