@@ -237,7 +237,7 @@ def prepare(scenario, root: Path = PROJECT_ROOT, autopilot: str = "jsbsim") -> F
     topology = scenario.build_topology()
     timeline = FaultTimeline.from_scenario(scenario)  # the delay process covers every planned graph's links
     delay = make_delay(scenario.delay, timeline.union_links, scenario.rng("delay"))
-    channel = Channel.from_scenario(scenario, topology.adjacency, delay, timeline)
+    channel = Channel.from_scenario(scenario, topology.adjacency, delay, timeline, per_link=True)
     law = FormationLaw.from_scenario(scenario)
     params = AutopilotParams(max_bank_rad=float(np.deg2rad(fl.max_bank_deg)))
 
@@ -545,7 +545,7 @@ class _Guide:
             a = acc if k > 0 else self.acc0
             q, p = q + self.lead * (p - p_ref), p + self.lead * (a - u_ref)
         if links is not None:
-            return law.control_links(t, q, p, links.q, links.p, links.send_time)
+            return law.control_links(t, q, p, links.q, links.p, links.send_time, links.active)
         return law.control(t, q, p, view.q, view.p, view.send_time, view.active, view.adjacency)
 
     def targets(self, u: np.ndarray, q: np.ndarray, p: np.ndarray, s):

@@ -298,3 +298,55 @@ def test_the_per_link_view_and_law_equal_the_dense_ones(history):
     packets = Channel(adj, delay, max_delay_s=0.6, semantics="packet", broadcast_rate_hz=20.0)
     packets.broadcast(0.0, q0, p0)
     assert packets.receive_links(0.0) is None  # packet semantics hold state: the dense path only
+
+
+@pytest.mark.parametrize("history", ["constant", "moving"])
+def test_packets_kept_per_link_deliver_what_the_dense_channel_delivers(history):
+    """Two channels with the same seed, one with ``per_link``: on a random weighted graph with per-link random
+    delays, 30 % loss and a stale timeout that some links pass, the per-link view equals the dense view on
+    every link bit for bit (messages, send times, which links are active), its dense layout equals the dense
+    channel's, and the law on it equals the law on the dense view to rounding."""
+    from types import SimpleNamespace
+
+    from cosim.control.formation import FormationLaw, QuadraticReference
+    from cosim.network.delay import make_delay
+
+    rng = np.random.default_rng(11)
+    n = 10
+    upper = np.triu(rng.random((n, n)) < 0.35, 1)
+    adj = np.triu((upper | upper.T) * rng.uniform(0.5, 2.0, (n, n)), 1)
+    adj = adj + adj.T
+    cfg = SimpleNamespace(kind="random", max_delay_s=0.4, max_rate=0.4, per_link=True, correlation_time_s=2.0)
+    delay = make_delay(cfg, adj, np.random.default_rng(5))
+    common = dict(max_delay_s=0.4, semantics="packet", broadcast_rate_hz=20.0, loss_probability=0.3,
+                  history=history, stale_timeout_s=0.2)
+    dense = Channel(adj, delay, rng=np.random.default_rng(9), **common)
+    links = Channel(adj, delay, rng=np.random.default_rng(9), per_link=True, **common)
+    twin = Channel(adj, delay, rng=np.random.default_rng(9), per_link=True, **common)
+    assert links._packets is not None and dense._packets is None  # kept per link only when asked for
+    ref = QuadraticReference(np.zeros(3), np.array([20.0, 0, 0]), np.zeros(3))
+    law = FormationLaw(adj, 0.7, 1.3, rng.normal(0, 30, (n, 3)), ref)
+    rows, cols = links.link_rows, links.link_cols
+    q0, p0 = rng.normal(0, 50, (n, 3)), rng.normal(0, 3, (n, 3)) + np.array([20.0, 0, 0])
+    some_inactive = 0
+    for k in range(80):
+        t = k / 20.0
+        q, p = q0 + t * p0 + np.sin(t + np.arange(n))[:, None], p0 + np.cos(t)[None]
+        for ch in (dense, links, twin):
+            ch.broadcast(t, q, p)
+        t_rx = t + 0.01
+        want, got, got_dense = dense.receive(t_rx), links.receive_links(t_rx), twin.receive(t_rx)
+        assert dense.receive_links(t_rx) is None  # the (n, n) packet layout has no per-link view
+        active = np.ones(rows.size, dtype=bool) if got.active is None else got.active
+        assert np.array_equal(active, want.active[rows, cols])
+        for a, b in ((got.q, want.q[rows, cols]), (got.p, want.p[rows, cols]),
+                     (got.send_time, want.send_time[rows, cols])):
+            assert np.array_equal(a, b)
+        for field in ("q", "p", "send_time", "active"):
+            assert np.array_equal(getattr(got_dense, field), getattr(want, field))
+        some_inactive += int(not active.all())
+        qs, ps = rng.normal(0, 50, (n, 3)), rng.normal(20, 3, (n, 3))
+        u_links = law.control_links(t_rx, qs, ps, got.q, got.p, got.send_time, got.active)
+        u_dense = law.control(t_rx, qs, ps, want.q, want.p, want.send_time, want.active, want.adjacency)
+        np.testing.assert_allclose(u_links, u_dense, rtol=0, atol=1e-12 * np.abs(u_dense).max())
+    assert some_inactive > 10  # loss and the timeout did switch links off

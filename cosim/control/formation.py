@@ -193,7 +193,8 @@ class FormationLaw:
         return (wc * (q_til + self.gamma * p_til)).sum(axis=-2) - (wc * self.offsets).sum(axis=-2)
 
     def coupling_links(self, t: np.ndarray | float, q_recv: np.ndarray, p_recv: np.ndarray,
-                       t_send: np.ndarray, now: RefState | None = None) -> np.ndarray:
+                       t_send: np.ndarray, now: RefState | None = None,
+                       weights: np.ndarray | None = None) -> np.ndarray:
         """:meth:`coupling` with the messages given per link: cost O(links), not O(n^2).
 
         Args:
@@ -201,6 +202,7 @@ class FormationLaw:
                 received by ``link_rows[e]`` (E = number of directed links, receiver-major order).
             t_send: ``(..., E)`` their send times (s).
             now: ``reference(t)`` if the caller has it already (a solver precomputes it on its grid).
+            weights: ``(E,)`` the links' weights now (None: the law's, ``link_weights``).
         Returns w, ``(..., n, 3)``.
         """
         t = np.asarray(t, dtype=float)
@@ -214,23 +216,38 @@ class FormationLaw:
         else:
             q_til = q_recv + (t[..., None] - t_send)[..., None] * p_recv
             p_til = p_recv
-        x = self.link_weights[:, None] * (q_til + self.gamma * p_til)
+        lw = self.link_weights if weights is None else weights
+        x = lw[:, None] * (q_til + self.gamma * p_til)
+        ac = self._ac if weights is None else self._per_receiver(lw[:, None] * self.offsets[self.link_cols])
         n = self.n
         if x.shape[-2] == 0:
-            return np.broadcast_to(-self._ac, (*x.shape[:-2], n, 3)).copy()
+            return np.broadcast_to(-ac, (*x.shape[:-2], n, 3)).copy()
         # Sequential per-receiver sums (reduceat over receiver-major links): deterministic, batch-independent.
         sums = np.add.reduceat(x, self._row_starts, axis=-2)
         if self._row_ids.size == n:
-            return sums - self._ac
+            return sums - ac
         w = np.zeros((*x.shape[:-2], n, 3))
         w[..., self._row_ids, :] = sums
-        return w - self._ac
+        return w - ac
 
     def control_links(self, t: float, q: np.ndarray, p: np.ndarray, q_recv: np.ndarray, p_recv: np.ndarray,
-                      t_send: np.ndarray) -> np.ndarray:
-        """:meth:`control` on every link of the law's graph, with the messages given per link
-        (:meth:`coupling_links`; e.g. :meth:`cosim.network.channel.Channel.receive_links`): ``(n, 3)``."""
-        return self._control_from(t, q, p, self.coupling_links(t, q_recv, p_recv, t_send), None, None)
+                      t_send: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`control` with the messages given per link of the law's graph (:meth:`coupling_links`; e.g.
+        :meth:`cosim.network.channel.Channel.receive_links`): ``(n, 3)``. ``active`` ``(E,)`` bool: the links
+        the law may use (None: all), as :meth:`control`'s ``active`` on those entries."""
+        if active is None or active.all():
+            return self._control_from(t, q, p, self.coupling_links(t, q_recv, p_recv, t_send), None, None)
+        w = np.where(active, self.link_weights, 0.0)
+        coupling = self.coupling_links(t, q_recv, p_recv, t_send, weights=w)
+        return self._control_from(t, q, p, coupling, None, None, degrees=self._per_receiver(w))
+
+    def _per_receiver(self, x: np.ndarray) -> np.ndarray:
+        """Sums over each receiver's links of ``x`` ``(E,)`` or ``(E, 3)`` -> ``(n,)`` or ``(n, 3)`` (0 for a
+        receiver without links): sequential, receiver-major."""
+        out = np.zeros((self.n, *x.shape[1:]))
+        if x.shape[0]:
+            out[self._row_ids] = np.add.reduceat(x, self._row_starts, axis=0)
+        return out
 
     def control_from_coupling(self, t: np.ndarray | float, q: np.ndarray, p: np.ndarray,
                               coupling: np.ndarray, now: RefState | None = None, active: np.ndarray | None = None,
@@ -242,10 +259,12 @@ class FormationLaw:
         same as given to :meth:`coupling`)."""
         return self._control_from(t, q, p, coupling, now, self.weights(active, adjacency))
 
-    def _control_from(self, t, q, p, coupling, now, w: np.ndarray | None) -> np.ndarray:
+    def _control_from(self, t, q, p, coupling, now, w: np.ndarray | None,
+                      degrees: np.ndarray | None = None) -> np.ndarray:
         q0, p0, u0 = self.reference(np.asarray(t, dtype=float)) if now is None else now
         own = q - self.offsets
-        degrees = self.degrees if w is None else w.sum(axis=-1)
+        if degrees is None:
+            degrees = self.degrees if w is None else w.sum(axis=-1)
         u = coupling - degrees[..., None] * (own + self.gamma * p)
         return u + u0[..., None, :] - self.alpha * ((own - q0[..., None, :]) + self.gamma * (p - p0[..., None, :]))
 

@@ -110,6 +110,7 @@ class Channel:
         history: str = "moving",
         timeline: FaultTimeline | None = None,
         stale_timeout_s: float | None = None,
+        per_link: bool = False,
     ):
         if history not in ("moving", "constant"):
             raise InputError("initial.history", history, "must be 'moving' or 'constant'")
@@ -152,18 +153,26 @@ class Channel:
         self.link_rows, self.link_cols = np.nonzero(self.links)  # the links of receive_links
         self._held = None  # packet semantics: NeighbourView held by the receivers
         self._faults = None if self.timeline is None else _FaultRules(self.timeline, self.links, delay, semantics)
+        # packet semantics kept per link (O(links) per broadcast and receive) when asked for and nothing needs
+        # the (n, n) layout: no fault timeline, a delay process with a value on every link
+        self._packets = None
+        if (per_link and semantics == "packet" and self.timeline is None and hasattr(delay, "tau_links")
+                and self._link_rows.size == self.link_rows.size):
+            self._packets = _PacketLinks(h, self.link_rows, self.link_cols)
+            self._arrival = None
 
     @classmethod
     def from_scenario(cls, scenario, adjacency: np.ndarray, delay: DelayProcess,
-                      timeline: FaultTimeline | None = None) -> Channel:
+                      timeline: FaultTimeline | None = None, per_link: bool = False) -> Channel:
         """The scenario's channel; ``timeline`` defaults to ``FaultTimeline.from_scenario(scenario)``, and the
-        delay process must cover its :attr:`~cosim.network.faults.FaultTimeline.union_links`."""
+        delay process must cover its :attr:`~cosim.network.faults.FaultTimeline.union_links`. ``per_link``: keep
+        packets per link where that is possible (for :meth:`receive_links`)."""
         d = 0.0 if scenario.delay.kind == "none" else scenario.delay.max_delay_s
         net = scenario.network
         timeline = FaultTimeline.from_scenario(scenario) if timeline is None else timeline
         return cls(adjacency, delay, d, net.semantics, net.broadcast_rate_hz, net.loss_probability,
                    scenario.rng("network"), history=scenario.initial.history, timeline=timeline,
-                   stale_timeout_s=stale_timeout_s(scenario))
+                   stale_timeout_s=stale_timeout_s(scenario), per_link=per_link)
 
     # ----- sending ---------------------------------------------------------------------
     def broadcast(self, t: float, q: np.ndarray, p: np.ndarray) -> None:
@@ -174,13 +183,17 @@ class Channel:
             self._seed_straight_flight(t, np.asarray(q, dtype=float), np.asarray(p, dtype=float))
         # (the (H, n, n) arrival ring is only read under packet semantics: shifting it is most of an ideal
         # channel's broadcast at 100 UAVs)
-        for buf in (self._t, self._q, self._p) + ((self._arrival,) if self.semantics == "packet" else ()):
+        for buf in (self._t, self._q, self._p) + ((self._arrival,) if self._arrival is not None else ()):
             buf[:-1] = buf[1:]
         self._t[-1] = t
         self._q[-1] = q
         self._p[-1] = p
         self.count = min(self.count + 1, self.capacity)
-        if self.semantics == "packet":
+        if self._packets is not None:
+            lost = (self.rng.random((self.n, self.n)) < self.loss_probability)[self.link_rows, self.link_cols] \
+                if self.loss_probability > 0 else None  # the same draws as the (n, n) layout
+            self._packets.sent(t, self.delay.tau_links(t, self.link_rows, self.link_cols), lost, q, p)
+        elif self.semantics == "packet":
             tau = self._delays(t)
             arrival = np.where(self.links, t + tau, np.inf)
             if self.loss_probability > 0:
@@ -205,7 +218,10 @@ class Channel:
         self._q[1:] = q[None] + (times - t)[:, None, None] * p[None]
         self._p[1:] = p[None]
         self.count = self.capacity - 1
-        if self.semantics == "packet":
+        if self._packets is not None:
+            tau = np.nan_to_num(np.asarray(self.delay.tau(times), dtype=float), nan=0.0)  # (K, n, n)
+            self._packets.seed(times, tau[:, self.link_rows, self.link_cols], self._q[1], p)
+        elif self.semantics == "packet":
             tau = np.nan_to_num(np.asarray(self.delay.tau(times), dtype=float), nan=0.0)  # (K, n, n)
             self._arrival[1:] = np.where(self.links, times[:, None, None] + tau, np.inf)
             if self._faults is not None:
@@ -247,6 +263,8 @@ class Channel:
             never = np.zeros((self.n, self.n), dtype=bool)
             if self._faults is not None:
                 view, never = self._faults.ideal_view(self, t, view)
+        elif self._packets is not None:
+            view, never = self._dense(*self._packets.receive(t, self._t, self._q, self._p))
         else:
             view, never = self._receive_packets(t)
         return view._replace(active=self._active(t, view.send_time, never),
@@ -255,12 +273,18 @@ class Channel:
     def receive_links(self, t: float) -> NeighbourView | None:
         """:meth:`receive` per link, at a cost O(links) instead of O(n^2): ``q``, ``p`` ``(E, 3)`` and
         ``send_time`` ``(E,)`` for the links ``link_rows[e] <- link_cols[e]`` (receiver-major, as
-        ``np.nonzero(links)``), ``active`` and ``adjacency`` None. The same values as :meth:`receive` on those
-        links, bit for bit. None when that view is not the whole story -- packet semantics, a fault timeline,
-        a delay process that leaves links out, or a link past the stale timeout -- and the caller must use
-        :meth:`receive`."""
+        ``np.nonzero(links)``), ``active`` ``(E,)`` bool or None when every link is, ``adjacency`` None. The
+        same values as :meth:`receive` on those links, bit for bit. None when that view is not the whole
+        story -- a fault timeline, a delay process that leaves links out, packets not kept per link
+        (``per_link``), an ideal link past the stale timeout -- and the caller must use :meth:`receive`."""
         if self.count == 0:
             raise ValueError("receive() before the first broadcast")
+        if self._packets is not None:
+            view, never = self._packets.receive(t, self._t, self._q, self._p)
+            active = ~never
+            if self.stale_timeout_s is not None:
+                active &= (t - view.send_time) <= self.stale_timeout_s
+            return view._replace(active=None if active.all() else active)
         if self.semantics != "ideal" or self._faults is not None or not hasattr(self.delay, "tau_links"):
             return None
         rows, cols = self.link_rows, self.link_cols
@@ -270,6 +294,18 @@ class Channel:
         if self.stale_timeout_s is not None and np.any(t - send > self.stale_timeout_s):
             return None
         return self.state_at(send, cols)
+
+    def _dense(self, view: NeighbourView, never: np.ndarray) -> tuple[NeighbourView, np.ndarray]:
+        """A per-link view ``(E, ...)`` in the ``(n, n)`` layout of :meth:`receive`: unlinked pairs hold the
+        latest broadcast."""
+        rows, cols = self.link_rows, self.link_cols
+        q = self._q[-1][self._cols].copy()
+        p = self._p[-1][self._cols].copy()
+        send = np.full((self.n, self.n), self._t[-1])
+        q[rows, cols], p[rows, cols], send[rows, cols] = view.q, view.p, view.send_time
+        dense_never = np.zeros((self.n, self.n), dtype=bool)
+        dense_never[rows, cols] = never
+        return NeighbourView(q, p, send), dense_never
 
     def _active(self, t: float, send_time: np.ndarray, never: np.ndarray) -> np.ndarray:
         """``(n, n)`` bool: links of the planned graph with something delivered, no older than the timeout."""
@@ -337,6 +373,56 @@ class Channel:
         out_q[nl] = self._q[-1][self._cols[nl]]
         out_p[nl] = self._p[-1][self._cols[nl]]
         out_t[nl] = self._t[-1]
+        return NeighbourView(out_q, out_p, out_t), never
+
+
+class _PacketLinks:
+    """Packet semantics on the E links only (no fault timeline): the arrival ring ``(H, E)`` and what each
+    receiver holds of each sender, the O(links) counterpart of the channel's ``(H, n, n)`` ring. The same
+    arithmetic on the same entries, so the same messages are delivered, bit for bit.
+
+    Args:
+        capacity: rows H of the channel's ring.
+        rows, cols: ``(E,)`` receiver and sender of each link.
+    """
+
+    def __init__(self, capacity: int, rows: np.ndarray, cols: np.ndarray):
+        self.rows, self.cols = rows, cols
+        self.arrival = np.full((capacity, rows.size), np.inf)
+        self.held: NeighbourView | None = None
+
+    def sent(self, t: float, tau: np.ndarray, lost: np.ndarray | None, q: np.ndarray, p: np.ndarray) -> None:
+        """The broadcast at ``t`` (s), already in the channel's ring: its arrival ``t + tau`` per link ``(E,)``,
+        never where ``lost``; the first one is what every receiver holds (constant history)."""
+        self.arrival[:-1] = self.arrival[1:]
+        arrival = t + tau
+        self.arrival[-1] = arrival if lost is None else np.where(lost, np.inf, arrival)
+        if self.held is None:
+            self.held = NeighbourView(q[self.cols].copy(), p[self.cols].copy(), np.full(self.rows.size, float(t)))
+
+    def seed(self, times: np.ndarray, tau: np.ndarray, q_oldest: np.ndarray, p: np.ndarray) -> None:
+        """Moving history: the virtual broadcasts at ``times`` ``(K,)`` arrive after ``tau`` ``(K, E)``; the
+        oldest (``q_oldest`` ``(n, 3)``, velocity ``p``) is what every receiver holds."""
+        self.arrival[1:] = times[:, None] + tau
+        self.held = NeighbourView(q_oldest[self.cols].copy(), p[self.cols].copy(),
+                                  np.full(self.rows.size, float(times[0])))
+
+    def receive(self, t: float, ring_t: np.ndarray, ring_q: np.ndarray, ring_p: np.ndarray
+                ) -> tuple[NeighbourView, np.ndarray]:
+        """The latest-sent message delivered by ``t`` per link, ``(E, 3)``, ``(E, 3)``, ``(E,)`` (the channel's
+        newest broadcast where nothing has arrived yet), and ``never`` ``(E,)``: nothing delivered yet."""
+        held, cols = self.held, self.cols
+        send = np.where(self.arrival <= t, ring_t[:, None], -np.inf)  # (H, E)
+        best = np.argmax(send, axis=0)
+        best_t = send[best, np.arange(cols.size)]
+        newer = best_t > held.send_time
+        if newer.any():
+            e = np.nonzero(newer)[0]
+            k = best[e]
+            held.q[e], held.p[e], held.send_time[e] = ring_q[k, cols[e]], ring_p[k, cols[e]], best_t[e]
+        never = np.isneginf(held.send_time)
+        out_q, out_p, out_t = held.q.copy(), held.p.copy(), held.send_time.copy()
+        out_q[never], out_p[never], out_t[never] = ring_q[-1][cols[never]], ring_p[-1][cols[never]], ring_t[-1]
         return NeighbourView(out_q, out_p, out_t), never
 
 
