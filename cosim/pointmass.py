@@ -452,10 +452,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     lead = float(sc.flight.lag_compensation_s)
     guard = Guard(sc, t_out, name)
 
-    shape = (len(t_out), n)
-    rec_q, rec_p, rec_u = (np.full((*shape, 3), np.nan) for _ in range(3))
-    ch = {name: np.full(shape, np.nan) for name in ("airspeed_mps", "bank_rad", "sat_bank", "sat_load", "sat_thrust",
-                                                     "sat_speed")}
+    rec = _Recording(t_out, n)
     q = np.asarray(q_init, dtype=float).copy()
     p = np.asarray(p_init, dtype=float).copy()
     lags = _Lags(model.lags, n, dt)  # at rest: trimmed straight flight realises no acceleration
@@ -480,20 +477,10 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 qh, ph = (qm + lead * (pm - p_ref), pm + lead * (acc - u_ref)) if lead > 0 else (qm, pm)
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
-            # guidance's step 0 (the level box along the ground track), then the air-relative path frame; the
-            # thrust it asks is against the drag of the lift the agent realises now
-            lim = None if model.envelope is None else model.envelope.limits(speed, _load_factor(a_path, t_hat))
-            boxed, level_flags, stop = clip_level(u, p, speed, model.envelope, lim)
-            cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], model.envelope, stop,
-                                          lim)
-            flags[:, :3] |= level_flags
+            cmd, flags = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
             j = out_index[k]
             if j >= 0:
-                rec_q[j], rec_p[j], rec_u[j] = q, p, u
-                ch["airspeed_mps"][j] = speed
-                ch["bank_rad"][j] = np.arctan2(a_path[:, 1], G0 + a_path[:, 2])
-                for c, name in enumerate(("sat_thrust", "sat_bank", "sat_load", "sat_speed")):
-                    ch[name][j] = flags[:, c]
+                rec.sample(j, q, p, u, speed, a_path, flags)
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))):
                     i = int(np.nonzero(~np.isfinite(q).all(axis=1))[0][0]) if not np.isfinite(q).all() else 0
                     status = Status("diverged", f"non-finite state of UAV {i + 1}", t, i)
@@ -512,7 +499,46 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     except KeyboardInterrupt:
         status = Status("interrupted", reason="interrupted by the user", time_s=float(k * dt),
                         advice="the data up to the interruption are kept")
-    return Trajectory(t_out, rec_q, rec_p, rec_u, ch), status
+    return rec.trajectory(), status
+
+
+def guidance_command(u: np.ndarray, p: np.ndarray, frame: tuple, a_path: np.ndarray,
+                     envelope: PointMassEnvelope | None) -> tuple[np.ndarray, np.ndarray]:
+    """Guidance's limits on the law's NED command ``u`` ``(n, 3)``: step 0 (the level box along the ground track
+    of ``p``), then steps 1-4 in the air-relative path frame ``frame`` = (airspeed, t, e_chi, e_up). The thrust
+    guidance asks is against the drag of the lift the agent realises now (``a_path``, path frame). Returns the
+    path-frame command ``(n, 3)`` and the ``(n, 4)`` flags (along, cross, vertical, speed)."""
+    speed, t_hat, e_chi, e_up = frame
+    lim = None if envelope is None else envelope.limits(speed, _load_factor(a_path, t_hat))
+    boxed, level_flags, stop = clip_level(u, p, speed, envelope, lim)
+    cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], envelope, stop, lim)
+    flags[:, :3] |= level_flags
+    return cmd, flags
+
+
+class _Recording:
+    """The point masses' output: states, command and channels on the output grid ``t_out`` ``(T,)``."""
+
+    CHANNELS = ("airspeed_mps", "bank_rad", "sat_bank", "sat_load", "sat_thrust", "sat_speed")
+
+    def __init__(self, t_out: np.ndarray, n: int):
+        self.t = t_out
+        shape = (len(t_out), n)
+        self.q, self.p, self.u = (np.full((*shape, 3), np.nan) for _ in range(3))
+        self.channels = {name: np.full(shape, np.nan) for name in self.CHANNELS}
+
+    def sample(self, j: int, q, p, u, speed, a_path, flags) -> None:
+        """Output sample ``j``: the states, the law's command, the airspeed, the bank the realised acceleration
+        implies (atan2(a_cross, g + a_up)) and the flags (along, cross, vertical, speed)."""
+        self.q[j], self.p[j], self.u[j] = q, p, u
+        ch = self.channels
+        ch["airspeed_mps"][j] = speed
+        ch["bank_rad"][j] = np.arctan2(a_path[:, 1], G0 + a_path[:, 2])
+        for c, name in enumerate(("sat_thrust", "sat_bank", "sat_load", "sat_speed")):
+            ch[name][j] = flags[:, c]
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(self.t, self.q, self.p, self.u, self.channels)
 
 
 def _load_factor(a_path: np.ndarray, t_hat: np.ndarray) -> np.ndarray:
