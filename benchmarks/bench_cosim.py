@@ -13,6 +13,8 @@ every ratio within the same run (the machine may be shared, so each time is the 
   alone, the baseline of issue #11 before the autopilot moved into JSBSim;
 * ``cosim_s``: :func:`cosim.coordinator.run_fleet` in one process (network, law, guidance, targets at the
   control rate, checks and recording at the output rate) for the same simulated time;
+* ``cosim_packet_s``: the same run on a packet network with 5 % loss (:data:`PACKET_NETWORK`), and
+  ``packet_over_ideal`` = cosim_packet_s / cosim_s: what packets cost the co-simulation;
 * ``ratio`` = cosim_s / bare_s (lower is better; 1.25 is "0.8x bare throughput"), ``ratio_airframe`` =
   cosim_s / bare_airframe_s, the real-time factor and aircraft-steps per second;
 * with ``--workers W`` (default: the machine's cores) and a fleet of at least 2 W aircraft:
@@ -57,11 +59,16 @@ from cosim.scenario import scenario_from_dict
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def swarm(n: int, sim_s: float, workers: int = 1, fdm_rate_hz: float | None = None):
+#: The packet variant of the benchmark fleet (``cosim_packet_s``): 5 % independent loss at the 20 Hz broadcasts.
+PACKET_NETWORK = {"semantics": "packet", "loss_probability": 0.05}
+
+
+def swarm(n: int, sim_s: float, workers: int = 1, fdm_rate_hz: float | None = None, network: dict | None = None):
     flight = {"workers": workers}
     if fdm_rate_hz is not None:
         flight["fdm_rate_hz"] = fdm_rate_hz
-    return scenario_from_dict({
+    extra = {} if network is None else {"network": network}
+    return scenario_from_dict({**extra,
         "name": f"bench{n}",
         "seed": n,
         "duration_s": sim_s,
@@ -181,12 +188,14 @@ def case(n: int, args) -> dict:
     sc = swarm(n, args.sim_s, 1, args.fdm_rate_hz)
     shard = args.workers > 1 and n >= 2 * args.workers
     sharded_sc = swarm(n, args.sim_s, args.workers, args.fdm_rate_hz) if shard else None
-    bares, lockstep, airframes, runs, sharded, parallel = [], [], [], [], [], []
+    packet_sc = swarm(n, args.sim_s, 1, args.fdm_rate_hz, PACKET_NETWORK)
+    bares, lockstep, airframes, runs, packets, sharded, parallel = [], [], [], [], [], [], []
     for _ in range(args.repeat):  # interleaved, so that a busy spell of the machine hits every variant alike
         bares.append(bare(sc))
         lockstep.append(bare(sc, chunk=1))
         airframes.append(bare(sc, autopilot=False))
         runs.append(cosim(sc))
+        packets.append(cosim(packet_sc)[0])
         if shard:
             sharded.append(cosim(sharded_sc))
             parallel.append(bare_parallel(n, args.sim_s, args.workers, args.fdm_rate_hz))
@@ -200,6 +209,7 @@ def case(n: int, args) -> dict:
         "schedule_speedup": round(min(lockstep) / b, 3), "bare_airframe_s": round(b_air, 4),
         "cosim_s": round(c, 4),
         "cosim_wall_s": round(wall, 4),
+        "cosim_packet_s": round(min(packets), 4), "packet_over_ideal": round(min(packets) / c, 3),
         "ratio": round(c / b, 3), "ratio_airframe": round(c / b_air, 3),
         "real_time_factor": round(args.sim_s / c, 2), "bare_real_time_factor": round(args.sim_s / b, 1),
         "aircraft_steps_per_s": round(n * steps / c), "bare_aircraft_steps_per_s": round(n * steps / b),
