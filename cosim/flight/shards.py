@@ -47,7 +47,9 @@ from cosim.flight.fleet import CONTROL_WIDTH, FULL_WIDTH
 #: ``benchmarks/bench_cosim.py`` on the project's 2-core machine (480 Hz, 20 Hz control, 2 workers): a
 #: lockstep round trip costs 40 us at best, 150 us typically on a busy machine, against 24 FDM steps of
 #: about 10 us per aircraft per control tick; the sharded 8-UAV fleet was no faster in wall time on a busy
-#: machine (0.97x; 1.4x in CPU time), the 10-UAV fleet 1.19-1.29x faster (1.55-1.76x in CPU time).
+#: machine (0.97x; 1.4x in CPU time), the 10-UAV fleet 1.19-1.29x faster (1.55-1.76x in CPU time). With the
+#: aircraft-major schedule (December 2026, best of 3, load 0.3-1.1): 1.20x, 1.16x, 1.11x, 1.22x, 1.21x and
+#: 1.41x at 6, 8, 10, 12, 16 and 20 UAVs, and 1.01-1.41x at 10 UAVs over four runs: kept at 10.
 SHARD_MIN_FLEET = 10
 
 
