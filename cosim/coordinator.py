@@ -237,7 +237,7 @@ def prepare(scenario, root: Path = PROJECT_ROOT, autopilot: str = "jsbsim") -> F
     topology = scenario.build_topology()
     timeline = FaultTimeline.from_scenario(scenario)  # the delay process covers every planned graph's links
     delay = make_delay(scenario.delay, timeline.union_links, scenario.rng("delay"))
-    channel = Channel.from_scenario(scenario, topology.adjacency, delay, timeline, per_link=True)
+    channel = Channel.from_scenario(scenario, topology.adjacency, delay, timeline)
     law = FormationLaw.from_scenario(scenario)
     params = AutopilotParams(max_bank_rad=float(np.deg2rad(fl.max_bank_deg)))
 

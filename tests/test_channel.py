@@ -295,14 +295,14 @@ def test_the_per_link_view_and_law_equal_the_dense_ones(history):
             np.testing.assert_allclose(u_links, u_dense, rtol=0, atol=1e-12 * np.abs(u_dense).max())
             checked += 1
     assert checked == 120
-    packets = Channel(adj, delay, max_delay_s=0.6, semantics="packet", broadcast_rate_hz=20.0)
+    packets = Channel(adj, delay, max_delay_s=0.6, semantics="packet", broadcast_rate_hz=20.0, per_link=False)
     packets.broadcast(0.0, q0, p0)
-    assert packets.receive_links(0.0) is None  # packet semantics hold state: the dense path only
+    assert packets.receive_links(0.0) is None  # packets in the (n, n) layout: the dense path only
 
 
 @pytest.mark.parametrize("history", ["constant", "moving"])
 def test_packets_kept_per_link_deliver_what_the_dense_channel_delivers(history):
-    """Two channels with the same seed, one with ``per_link``: on a random weighted graph with per-link random
+    """Two channels with the same seed, one with ``per_link=False``: on a random weighted graph with per-link random
     delays, 30 % loss and a stale timeout that some links pass, the per-link view equals the dense view on
     every link bit for bit (messages, send times, which links are active), its dense layout equals the dense
     channel's, and the law on it equals the law on the dense view to rounding."""
@@ -320,10 +320,10 @@ def test_packets_kept_per_link_deliver_what_the_dense_channel_delivers(history):
     delay = make_delay(cfg, adj, np.random.default_rng(5))
     common = dict(max_delay_s=0.4, semantics="packet", broadcast_rate_hz=20.0, loss_probability=0.3,
                   history=history, stale_timeout_s=0.2)
-    dense = Channel(adj, delay, rng=np.random.default_rng(9), **common)
-    links = Channel(adj, delay, rng=np.random.default_rng(9), per_link=True, **common)
-    twin = Channel(adj, delay, rng=np.random.default_rng(9), per_link=True, **common)
-    assert links._packets is not None and dense._packets is None  # kept per link only when asked for
+    dense = Channel(adj, delay, rng=np.random.default_rng(9), per_link=False, **common)
+    links = Channel(adj, delay, rng=np.random.default_rng(9), **common)
+    twin = Channel(adj, delay, rng=np.random.default_rng(9), **common)
+    assert links._packets is not None and dense._packets is None  # per link by default, (n, n) on request
     ref = QuadraticReference(np.zeros(3), np.array([20.0, 0, 0]), np.zeros(3))
     law = FormationLaw(adj, 0.7, 1.3, rng.normal(0, 30, (n, 3)), ref)
     rows, cols = links.link_rows, links.link_cols

@@ -95,6 +95,9 @@ class Channel:
         timeline: the fault timeline (None or one without faults: none).
         stale_timeout_s: a link whose newest message is older than this is not ``active`` (s; None: no limit).
             Without a limit a long outage's held state may age out of the ideal ring and be clamped.
+        per_link: packet semantics kept per link (:meth:`receive_links`; the same deliveries, bit for bit)
+            where there is no fault timeline and the delay process has a value on every link; False keeps
+            the ``(n, n)`` layout everywhere.
     """
 
     def __init__(
@@ -110,7 +113,7 @@ class Channel:
         history: str = "moving",
         timeline: FaultTimeline | None = None,
         stale_timeout_s: float | None = None,
-        per_link: bool = False,
+        per_link: bool = True,
     ):
         if history not in ("moving", "constant"):
             raise InputError("initial.history", history, "must be 'moving' or 'constant'")
@@ -142,7 +145,7 @@ class Channel:
         self._t = np.full(h, -np.inf)
         self._q = np.zeros((h, n, 3))
         self._p = np.zeros((h, n, 3))
-        self._arrival = np.full((h, n, n), np.inf)  # packet semantics: arrival time, inf = never
+        self._arrival = None  # packet semantics in the (n, n) layout: (H, n, n) arrival times, inf = never
         self.count = 0
         self._cols = np.broadcast_to(np.arange(n), (n, n))
         # the links the delay process has a value on: delays are evaluated there only (E of n^2 entries; the full
@@ -151,22 +154,26 @@ class Channel:
         carried = self.links if mask is None else self.links & np.asarray(mask, dtype=bool)
         self._link_rows, self._link_cols = np.nonzero(carried)
         self.link_rows, self.link_cols = np.nonzero(self.links)  # the links of receive_links
+        # the per-link form applies: no fault timeline, and a delay process with a value on every link
+        self._per_link_delays = (self.timeline is None and hasattr(delay, "tau_links")
+                                 and self._link_rows.size == self.link_rows.size)
         self._held = None  # packet semantics: NeighbourView held by the receivers
         self._faults = None if self.timeline is None else _FaultRules(self.timeline, self.links, delay, semantics)
-        # packet semantics kept per link (O(links) per broadcast and receive) when asked for and nothing needs
-        # the (n, n) layout: no fault timeline, a delay process with a value on every link
+        # packets are kept per link (O(links) per broadcast and receive) wherever the per-link form applies,
+        # unless ``per_link`` is False (the (n, n) layout, the reference the per-link one is tested against)
         self._packets = None
-        if (per_link and semantics == "packet" and self.timeline is None and hasattr(delay, "tau_links")
-                and self._link_rows.size == self.link_rows.size):
-            self._packets = _PacketLinks(h, self.link_rows, self.link_cols)
-            self._arrival = None
+        if semantics == "packet":
+            if per_link and self._per_link_delays:
+                self._packets = _PacketLinks(h, self.link_rows, self.link_cols)
+            else:
+                self._arrival = np.full((h, n, n), np.inf)
 
     @classmethod
     def from_scenario(cls, scenario, adjacency: np.ndarray, delay: DelayProcess,
-                      timeline: FaultTimeline | None = None, per_link: bool = False) -> Channel:
+                      timeline: FaultTimeline | None = None, per_link: bool = True) -> Channel:
         """The scenario's channel; ``timeline`` defaults to ``FaultTimeline.from_scenario(scenario)``, and the
-        delay process must cover its :attr:`~cosim.network.faults.FaultTimeline.union_links`. ``per_link``: keep
-        packets per link where that is possible (for :meth:`receive_links`)."""
+        delay process must cover its :attr:`~cosim.network.faults.FaultTimeline.union_links`. ``per_link``: as
+        for the constructor."""
         d = 0.0 if scenario.delay.kind == "none" else scenario.delay.max_delay_s
         net = scenario.network
         timeline = FaultTimeline.from_scenario(scenario) if timeline is None else timeline
@@ -181,8 +188,6 @@ class Channel:
             raise ValueError(f"broadcast at t = {t} s is not after the previous one at {self._t[-1]} s")
         if self.count == 0 and self.history == "moving":
             self._seed_straight_flight(t, np.asarray(q, dtype=float), np.asarray(p, dtype=float))
-        # (the (H, n, n) arrival ring is only read under packet semantics: shifting it is most of an ideal
-        # channel's broadcast at 100 UAVs)
         for buf in (self._t, self._q, self._p) + ((self._arrival,) if self._arrival is not None else ()):
             buf[:-1] = buf[1:]
         self._t[-1] = t
@@ -218,11 +223,12 @@ class Channel:
         self._q[1:] = q[None] + (times - t)[:, None, None] * p[None]
         self._p[1:] = p[None]
         self.count = self.capacity - 1
+        if self.semantics != "packet":
+            return
+        tau = np.nan_to_num(np.asarray(self.delay.tau(times), dtype=float), nan=0.0)  # (K, n, n)
         if self._packets is not None:
-            tau = np.nan_to_num(np.asarray(self.delay.tau(times), dtype=float), nan=0.0)  # (K, n, n)
             self._packets.seed(times, tau[:, self.link_rows, self.link_cols], self._q[1], p)
-        elif self.semantics == "packet":
-            tau = np.nan_to_num(np.asarray(self.delay.tau(times), dtype=float), nan=0.0)  # (K, n, n)
+        else:
             self._arrival[1:] = np.where(self.links, times[:, None, None] + tau, np.inf)
             if self._faults is not None:
                 self._arrival[1:] = self._faults.blocked_arrival(times, self._arrival[1:])
@@ -285,11 +291,9 @@ class Channel:
             if self.stale_timeout_s is not None:
                 active &= (t - view.send_time) <= self.stale_timeout_s
             return view._replace(active=None if active.all() else active)
-        if self.semantics != "ideal" or self._faults is not None or not hasattr(self.delay, "tau_links"):
+        if self.semantics != "ideal" or not self._per_link_delays:
             return None
         rows, cols = self.link_rows, self.link_cols
-        if self._link_rows.size != rows.size:  # the delay process does not carry every link
-            return None
         send = t - self.delay.tau_links(t, rows, cols)
         if self.stale_timeout_s is not None and np.any(t - send > self.stale_timeout_s):
             return None
