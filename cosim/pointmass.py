@@ -387,8 +387,10 @@ def integration_rate_hz(scenario) -> float:
     def on_steps(rate: float) -> bool:
         return all(abs(x * rate - round(x * rate)) < 1e-9 for x in periods)
 
+    if not on_steps(fdm):  # events between FDM steps: the point masses snap them as JSBSim does
+        return fdm
     for k in range(int(fdm // MIN_INTEGRATION_RATE_HZ), 1, -1):
-        if on_steps(fdm / k) and on_steps(fdm):
+        if on_steps(fdm / k):
             return fdm / k
     return fdm
 

@@ -219,16 +219,7 @@ class FormationLaw:
         lw = self.link_weights if weights is None else weights
         x = lw[:, None] * (q_til + self.gamma * p_til)
         ac = self._ac if weights is None else self._per_receiver(lw[:, None] * self.offsets[self.link_cols])
-        n = self.n
-        if x.shape[-2] == 0:
-            return np.broadcast_to(-ac, (*x.shape[:-2], n, 3)).copy()
-        # Sequential per-receiver sums (reduceat over receiver-major links): deterministic, batch-independent.
-        sums = np.add.reduceat(x, self._row_starts, axis=-2)
-        if self._row_ids.size == n:
-            return sums - ac
-        w = np.zeros((*x.shape[:-2], n, 3))
-        w[..., self._row_ids, :] = sums
-        return w - ac
+        return self._per_receiver(x) - ac
 
     def control_links(self, t: float, q: np.ndarray, p: np.ndarray, q_recv: np.ndarray, p_recv: np.ndarray,
                       t_send: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
@@ -239,14 +230,15 @@ class FormationLaw:
             return self._control_from(t, q, p, self.coupling_links(t, q_recv, p_recv, t_send), None, None)
         w = np.where(active, self.link_weights, 0.0)
         coupling = self.coupling_links(t, q_recv, p_recv, t_send, weights=w)
-        return self._control_from(t, q, p, coupling, None, None, degrees=self._per_receiver(w))
+        return self._control_from(t, q, p, coupling, None, None, degrees=self._per_receiver(w[:, None])[:, 0])
 
     def _per_receiver(self, x: np.ndarray) -> np.ndarray:
-        """Sums over each receiver's links of ``x`` ``(E,)`` or ``(E, 3)`` -> ``(n,)`` or ``(n, 3)`` (0 for a
-        receiver without links): sequential, receiver-major."""
-        out = np.zeros((self.n, *x.shape[1:]))
-        if x.shape[0]:
-            out[self._row_ids] = np.add.reduceat(x, self._row_starts, axis=0)
+        """Sums over each receiver's links of ``x`` ``(..., E, k)`` -> ``(..., n, k)`` (0 for a receiver without
+        links). Sequential per-receiver sums (reduceat over receiver-major links, not einsum/matmul): deterministic
+        and batch-independent."""
+        out = np.zeros((*x.shape[:-2], self.n, x.shape[-1]))
+        if x.shape[-2]:
+            out[..., self._row_ids, :] = np.add.reduceat(x, self._row_starts, axis=-2)
         return out
 
     def control_from_coupling(self, t: np.ndarray | float, q: np.ndarray, p: np.ndarray,

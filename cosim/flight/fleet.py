@@ -111,12 +111,11 @@ class LocalShard:
             return [pm.get_node(name).get_double_value for pm in pms for name in names]
 
         self._runs = [ac.fdm.run for ac in aircraft]
-        self._get, self._get_prev = getters(CONTROL_PROPERTIES), getters(_PREVIOUS)
+        self._get = getters(CONTROL_PROPERTIES)
+        self._get_prev_of = [[pm.get_node(name).get_double_value for name in _PREVIOUS] for pm in pms]
         self._get_sample = getters(SAMPLE_PROPERTIES)
         self._set = [pm.get_node(name).set_double_value for pm in pms for name in TARGET_PROPERTIES]
-        width = len(_PREVIOUS)
-        self._get_prev_of = [self._get_prev[i * width:(i + 1) * width] for i in range(self.n)]
-        self._prev = [g() for g in self._get_prev]
+        self._prev = [g() for getters_of in self._get_prev_of for g in getters_of]
 
     def advance(self, steps: int) -> None:
         """``steps`` FDM steps of every aircraft; the velocities before the last one are kept.
@@ -152,7 +151,7 @@ class LocalShard:
 
     def close(self) -> None:
         """Drop the property nodes and close the aircraft (nodes first, then the instances)."""
-        self._get = self._get_prev = self._get_sample = self._set = self._runs = self._get_prev_of = []
+        self._get = self._get_prev_of = self._get_sample = self._set = self._runs = []
         for ac in self.aircraft:
             ac.close()
 
