@@ -92,12 +92,17 @@ def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
 
 
 def region_events(cert: dict[str, Any] | None) -> list[Event]:
-    """The pre-flight warning of the certificate's ``region`` block (none when it is not applicable)."""
+    """The pre-flight warning of the certificate's ``region`` block (none when it is not applicable); a block
+    the time budget cut short is a warning too: the check before the flight was not made."""
     region = (cert or {}).get("region") or {}
     status = region.get("status")
     if status == "not_certified":
         return [Event("preflight", "aircraft", 0.0, "warning", (),
                       "no region of attraction is certified under the aircraft's acceleration box: "
+                      + str(region.get("reason", "")))]
+    if status == "skipped":
+        return [Event("preflight", "aircraft", 0.0, "warning", (),
+                      "the region of attraction under the aircraft's acceleration box was not searched to the end: "
                       + str(region.get("reason", "")))]
     if status != "certified" or region.get("inside"):
         return []

@@ -11,7 +11,10 @@ from cosim.network.topology import from_edges
 from cosim.runner import region_events
 from cosim.stability.loop import LoopDescription, ideal_loop
 from cosim.stability.region import (
+    FULL_SEARCH_SOLVES,
+    _Problem,
     certify_region,
+    describe_region,
     history_measure,
     saturated_axis,
     solve_region,
@@ -156,6 +159,46 @@ def test_scenario_block_and_warning(axis):
     assert symmetric_limit(0.5, 2.0) is None
 
 
+def test_search_finds_the_scan_optimum(axis):
+    """The bracketed search of the sector multiplier against an exhaustive scan of log10(tau_s u0^2) over its
+    range (every point a verified certificate of its own): the search covers as much as the scan's best point,
+    with fewer solves; a search capped at one solve still gives a verified, smaller region."""
+    for x0, history, split in ((X0, "moving", 1.0), (np.array([1.0, 3.0, -0.5, 0.2]), "constant", 0.5)):
+        prob = _Problem(axis, x0, history, split)
+        scan = []
+        for lg in np.arange(-4.0, 4.01, 0.25):
+            _val, vals = prob.solve(10.0 ** lg, 2.0)
+            if vals and verify_region(axis, vals, 2.0)[0]:
+                scan.append(1 / math.sqrt(max(history_measure(axis, vals, x0, history))))
+        res = solve_region(axis, 2.0, x0, history, split)
+        assert res.feasible and not res.truncated and res.solves < len(np.arange(-4.0, 4.01, 0.25))
+        assert res.fraction >= 0.995 * max(scan)
+        one = solve_region(axis, 2.0, x0, history, split, max_solves=1)
+        assert one.solves == 1 and one.truncated and one.verified
+        assert one.fraction <= res.fraction * (1 + 1e-9)
+
+
+def test_budget_plans_the_search(axis):
+    """The time budget plans the solves from the predicted cost: none fit -> skipped (with a warning that
+    names the budget); a generous budget -> the full search, certified."""
+    loop = ideal_loop(from_edges(2, [(0, 1)]), 1.0, 1.0, D, RHO)
+    errors, box = {"along": X0, "cross": 0.01 * X0}, {"along": (-0.5, 2.0), "cross": (-3.0, 3.0)}
+    out = certify_region(loop, box, errors, "moving", budget_s=1e-3)
+    assert out["status"] == "skipped" and "axes" not in out
+    assert out["search"]["solves_per_axis"] == 0 and "certificate.budget_s" in out["reason"]
+    (event,) = region_events({"region": out})
+    assert event.severity == "warning" and "budget" in event.message
+    per_solve = out["search"]["predicted_solve_s"]
+    tight = certify_region(loop, box, errors, "moving", budget_s=2.5 * 2 * per_solve)
+    assert tight["search"]["solves_per_axis"] == 2
+    assert all(a["solves"] <= 2 for a in tight["axes"].values())
+    full = certify_region(loop, box, errors, "moving", budget_s=1e4)
+    assert full["status"] == "certified" and full["search"]["solves_per_axis"] == FULL_SEARCH_SOLVES
+    assert all(a["search_finished"] for a in full["axes"].values())
+    assert full["covered_fraction"] >= (tight["covered_fraction"] or 0.0)
+    assert "cut short" in describe_region(tight) and "cut short" not in describe_region(full)
+
+
 def test_report_row():
     from cosim.report.html import certificate_view
 
@@ -168,6 +211,7 @@ def test_report_row():
 def test_bad_inputs(axis):
     from cosim.errors import InputError
 
-    for kwargs in ({"u0": 0.0}, {"u0": 1.0, "split": 0.0}, {"u0": 1.0, "history": "frozen"}):
+    for kwargs in ({"u0": 0.0}, {"u0": 1.0, "split": 0.0}, {"u0": 1.0, "history": "frozen"},
+                   {"u0": 1.0, "max_solves": 0}):
         with pytest.raises(InputError):
             solve_region(axis, x0=X0, **kwargs)

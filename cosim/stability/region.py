@@ -48,7 +48,9 @@ of the scenario's initial error that is certified (the largest s with s x0 cover
 V being homogeneous of degree 2 in the history).
 
 The sector multiplier T = tau_s I times the gain G is bilinear; with Z = T G the LMI is linear for a fixed
-tau_s, which is searched on a logarithmic grid and refined (golden section). The problem is homogeneous:
+tau_s, which is searched in unit steps of its logarithm and refined (golden section); every point of the
+search is a certificate on its own, so a search cut short by the time budget gives a smaller region, never a
+wrong one (:func:`certify_region` plans the solves from their predicted cost). The problem is homogeneous:
 a box scaled by c gives every matrix / c^2 (the ellipsoid scaled by c), and V is quadratic in x0, so it is
 solved once in units of the box and of |x0| (the solver's absolute tolerances then mean the same for every
 box) and its values are scaled back before the verification, which works in SI units.
@@ -80,10 +82,16 @@ EPS_DECAY = 1e-4
 EPS_POS = 1e-7
 #: the inclusion LMI is imposed with this share of u0^2 (the verifier checks the exact bound with u0)
 INCLUSION_SHRINK = 1.0 - 1e-6
-#: log10 of tau_s u0^2, the sector multiplier's grid (in units of the box)
-TAU_GRID = np.linspace(-4.0, 4.0, 9)
+#: log10 of tau_s u0^2 (the sector multiplier in units of the box): where the search starts, its unit step
+#: and its range. On the shipped scenarios the best value sits just above the smallest feasible one, between
+#: -1.2 and 0.03, and the objective grows about linearly in tau_s above it.
+TAU_START = 0.0
+TAU_STEP = 1.0
+TAU_RANGE = (-4.0, 4.0)
 #: width of the final bracket of log10(tau_s u0^2)
 TAU_TOL = 0.05
+#: solves per axis that a full search never exceeds (bracket, then golden section down to TAU_TOL: 10-14)
+FULL_SEARCH_SOLVES = 20
 
 
 @dataclass(frozen=True)
@@ -223,6 +231,7 @@ class RegionResult:
     fraction: float = 0.0
     solves: int = 0
     status: str = ""
+    truncated: bool = False
 
 
 def _phi(axis: SaturatedAxis, v: dict, tau) -> Any:
@@ -338,8 +347,82 @@ class _Problem:
         return float(self.problem.value), values
 
 
+class _OutOfSolves(Exception):
+    """The search has used every solve it was allowed."""
+
+
+def _search_tau(evaluate, max_solves: int) -> bool:
+    """Minimise ``evaluate(lg)`` over lg = log10(tau_s u0^2) in :data:`TAU_RANGE` with at most ``max_solves``
+    calls; ``True`` when the search finished, ``False`` when the cap stopped it (the best value so far stands:
+    every evaluated point is a certificate on its own).
+
+    From :data:`TAU_START`, outward in unit steps (above first: a larger multiplier is the easier problem)
+    to the first feasible point; then downhill in unit steps while the value improves; then a golden section
+    between the best unit point's neighbours down to :data:`TAU_TOL`. It assumes the value is unimodal over the
+    unit grid, as it is on every scenario measured (the module's constants).
+    """
+    calls = 0
+    values: dict[float, float] = {}
+
+    def f(lg: float) -> float:
+        nonlocal calls
+        if lg not in values:
+            if calls >= max_solves:
+                raise _OutOfSolves
+            calls += 1
+            values[lg] = evaluate(lg)
+        return values[lg]
+
+    lo_end, hi_end = TAU_RANGE
+    units = np.arange(lo_end, hi_end + 0.5 * TAU_STEP, TAU_STEP)
+    try:
+        best = next((float(g) for g in sorted(units, key=lambda g: (abs(g - TAU_START), -g))
+                     if math.isfinite(f(g))), None)
+    except _OutOfSolves:
+        return False
+    if best is None:  # every unit point was solved and none is feasible
+        return True
+    try:
+        for step in (-TAU_STEP, TAU_STEP):
+            moved = False
+            while lo_end <= best + step <= hi_end and f(best + step) < f(best):
+                best, moved = best + step, True
+            if moved:  # the other side is the point just left: worse
+                break
+        _golden(f, max(best - TAU_STEP, lo_end), min(best + TAU_STEP, hi_end))
+    except _OutOfSolves:
+        return False
+    return True
+
+
+def _golden(f, lo: float, hi: float) -> None:
+    """Golden-section search of ``f`` on [lo, hi] down to a bracket of :data:`TAU_TOL`."""
+    g = (math.sqrt(5) - 1) / 2
+    c, e = hi - g * (hi - lo), lo + g * (hi - lo)
+    vc, ve = f(c), f(e)
+    while hi - lo > TAU_TOL:
+        if vc <= ve:
+            hi, e, ve = e, c, vc
+            c = hi - g * (hi - lo)
+            vc = f(c)
+        else:
+            lo, c, vc = c, e, ve
+            e = lo + g * (hi - lo)
+            ve = f(e)
+
+
+def predicted_region_solve_s(axis: SaturatedAxis) -> float:
+    """Predicted wall time (s) of one solve of an axis' LMI: the dense model of
+    :func:`cosim.stability.criteria.predicted_solve_s` at the size of Phi (3m + n delayed, m + n undelayed).
+    Measured: 0.09-0.15 s at n = 3 (predicted 0.23 s), 5-16 s at n = 8 (predicted 14 s)."""
+    from cosim.stability.criteria import predicted_solve_s
+
+    m, n = axis.m, axis.n
+    return predicted_solve_s(3 * m + n if axis.delayed else m + n)
+
+
 def solve_region(axis: SaturatedAxis, u0: float, x0: np.ndarray, history: str = "moving",
-                 split: float = 1.0) -> RegionResult:
+                 split: float = 1.0, max_solves: int = FULL_SEARCH_SOLVES) -> RegionResult:
     """Certify a region of attraction for the box [-u0, u0] that covers as much of x0 as it can.
 
     Parameters
@@ -353,11 +436,15 @@ def solve_region(axis: SaturatedAxis, u0: float, x0: np.ndarray, history: str = 
         ``moving`` or ``constant``.
     split : float
         f in (0, 1] of the inclusion (module docstring).
+    max_solves : int
+        LMI solves the search of the sector multiplier may use (>= 1); fewer than a full search needs give
+        a smaller region, never a wrong one.
 
     Returns
     -------
     RegionResult
-        With the verified values, V(initial history), its peak in P and the covered fraction.
+        With the verified values, V(initial history), its peak in P and the covered fraction; ``truncated``
+        when the cap stopped the search.
     """
     if not (math.isfinite(u0) and u0 > 0):
         raise InputError("u0", u0, "the acceleration limit must be finite and > 0 (m/s^2)")
@@ -365,6 +452,8 @@ def solve_region(axis: SaturatedAxis, u0: float, x0: np.ndarray, history: str = 
         raise InputError("split", split, "the inclusion's split must be in (0, 1]")
     if history not in ("moving", "constant"):
         raise InputError("initial.history", history, "'moving' or 'constant'")
+    if not (isinstance(max_solves, int | np.integer) and max_solves >= 1):
+        raise InputError("max_solves", max_solves, "an integer >= 1 (LMI solves)")
     prob = _Problem(axis, x0, history, split)
     found: dict[float, tuple[float, dict]] = {}
 
@@ -375,31 +464,17 @@ def solve_region(axis: SaturatedAxis, u0: float, x0: np.ndarray, history: str = 
         found[lg] = (val, vals)
         return val
 
-    grid = [evaluate(lg) for lg in TAU_GRID]
-    k = int(np.argmin(grid))
-    if math.isfinite(grid[k]):  # golden section on log10(tau_s u0^2) between the best point's neighbours
-        lo, hi = TAU_GRID[max(k - 1, 0)], TAU_GRID[min(k + 1, len(TAU_GRID) - 1)]
-        g = (math.sqrt(5) - 1) / 2
-        c, e = hi - g * (hi - lo), lo + g * (hi - lo)
-        vc, ve = evaluate(c), evaluate(e)
-        while hi - lo > TAU_TOL:
-            if vc <= ve:
-                hi, e, ve = e, c, vc
-                c = hi - g * (hi - lo)
-                vc = evaluate(c)
-            else:
-                lo, c, vc = c, e, ve
-                e = lo + g * (hi - lo)
-                ve = evaluate(e)
+    finished = _search_tau(evaluate, int(max_solves))
     best = min(found, key=lambda lg: found[lg][0])
     best_vals = found[best][1] if math.isfinite(found[best][0]) else {}
     solves = len(found)
     if not best_vals:
-        return RegionResult(False, False, -math.inf, u0, split, solves=solves, status="no verified certificate")
+        return RegionResult(False, False, -math.inf, u0, split, solves=solves, truncated=not finished,
+                            status="no verified certificate")
     ok, worst = verify_region(axis, best_vals, u0)
     v_init, peak = history_measure(axis, best_vals, x0, history)
     return RegionResult(ok, ok, worst, u0, split, best_vals, v_init, peak, covered_fraction(v_init, peak),
-                        solves, "certified")
+                        solves, "certified", truncated=not finished)
 
 
 # ----- independent verification (numpy) ----------------------------------------------------------------------
@@ -508,9 +583,10 @@ def initial_errors(scenario) -> dict[str, np.ndarray]:
 
 
 def certify_region(loop: LoopDescription, box: dict[str, tuple[float, float]], errors: dict[str, np.ndarray],
-                   history: str = "moving", split: float = 1.0) -> dict[str, Any]:
+                   history: str = "moving", split: float = 1.0, budget_s: float | None = None) -> dict[str, Any]:
     """The region of attraction of ``loop`` under the box, and whether the initial errors lie inside: a
-    JSON-ready dict (``status`` certified / not_certified / not_applicable, ``reason``, ``axes``).
+    JSON-ready dict (``status`` certified / not_certified / skipped / not_applicable, ``reason``, ``axes``,
+    ``search``).
 
     Parameters
     ----------
@@ -524,6 +600,12 @@ def certify_region(loop: LoopDescription, box: dict[str, tuple[float, float]], e
         ``moving`` or ``constant`` (the scenario's ``initial.history``).
     split : float
         The inclusion's split f (module docstring).
+    budget_s : float or None
+        Time budget (s) of the whole block, as of one criterion (``certificate.budget_s``); the solves per
+        axis are planned from :func:`predicted_region_solve_s` (predictions only: the same scenario gets the
+        same answer on any machine). ``skipped`` when not even one solve per axis fits; a search cut short
+        gives a smaller region, and an axis it leaves without one is ``skipped``, not "not certified".
+        ``None``: no limit.
     """
     why = applicability(loop)
     out: dict[str, Any] = {"loop": loop.summary(), "history": history, "split": split,
@@ -531,39 +613,69 @@ def certify_region(loop: LoopDescription, box: dict[str, tuple[float, float]], e
     if why is not None:
         return {**out, "status": "not_applicable", "reason": why}
     axis_sys = saturated_axis(loop)
-    axes = {}
-    for name, (lo, hi) in box.items():
-        u0 = symmetric_limit(lo, hi)
-        entry: dict[str, Any] = {"box_mps2": [lo, hi], "limit_mps2": u0}
-        if u0 is None:
-            axes[name] = {**entry, "status": "not_certified", "inside": False, "covered_fraction": 0.0,
-                          "reason": "the box does not contain zero acceleration"}
-            continue
-        res = solve_region(axis_sys, u0, errors[name], history, split)
-        frac = res.fraction if res.feasible else 0.0
-        axes[name] = {**entry, "status": "certified" if res.feasible else "not_certified",
-                      "verified": res.verified, "worst_slack": res.worst if res.feasible else None,
-                      "v_initial": res.v_initial if res.feasible else None,
-                      "history_peak": res.peak if res.feasible else None,
-                      "covered_fraction": None if math.isinf(frac) else frac,
-                      "inside": bool(res.feasible and frac >= 1.0), "solves": res.solves}
-    certified = all(a["status"] == "certified" for a in axes.values())
+    limits = {name: symmetric_limit(lo, hi) for name, (lo, hi) in box.items()}
+    plan = _search_plan(axis_sys, sum(u0 is not None for u0 in limits.values()), budget_s)
+    out["search"] = plan
+    if plan["solves_per_axis"] < 1:
+        return {**out, "status": "skipped", "reason": plan["note"]}
+    axes = {name: _axis_entry(axis_sys, box[name], u0, errors[name], history, split, plan["solves_per_axis"])
+            for name, u0 in limits.items()}
+    statuses = {a["status"] for a in axes.values()}
+    status = "not_certified" if "not_certified" in statuses else "skipped" if "skipped" in statuses else "certified"
     fractions = [math.inf if a["covered_fraction"] is None else a["covered_fraction"] for a in axes.values()]
     worst = min(fractions, default=math.inf)
-    out.update(status="certified" if certified else "not_certified", axes=axes,
-               inside=bool(certified and all(a["inside"] for a in axes.values())),
+    certified = status == "certified"
+    out.update(status=status, axes=axes, inside=bool(certified and all(a["inside"] for a in axes.values())),
                covered_fraction=None if math.isinf(worst) else worst,
                v_initial=max((a["v_initial"] for a in axes.values()), default=0.0) if certified else None)
-    out["reason"] = ("every axis has a verified region" if certified else
-                     "no verified region on " + ", ".join(k for k, a in axes.items() if a["status"] != "certified")
-                     + " (the linear loop's Jensen certificate is a prerequisite)")
+    lacking = ", ".join(k for k, a in axes.items() if a["status"] == status)
+    out["reason"] = {"certified": "every axis has a verified region",
+                     "not_certified": f"no verified region on {lacking} (the linear loop's Jensen certificate is "
+                                      "a prerequisite)",
+                     "skipped": f"no verified region on {lacking} within the {plan['solves_per_axis']} solves "
+                                f"per axis the budget allows ({plan['note']})"}[status]
     return out
 
 
-def scenario_region(scenario, envelope=None) -> dict[str, Any]:
+def _search_plan(axis: SaturatedAxis, axes: int, budget_s: float | None) -> dict[str, Any]:
+    """Solves per axis that fit ``budget_s`` for ``axes`` axes to solve, with the prediction behind them."""
+    per_solve = predicted_region_solve_s(axis)
+    full = FULL_SEARCH_SOLVES
+    affordable = full if budget_s is None or axes == 0 else min(full, int(budget_s // (axes * per_solve)))
+    if budget_s is None:
+        note = "no time budget"
+    elif affordable < 1:
+        note = (f"one solve per axis is predicted at {per_solve:.3g} s, {axes * per_solve:.3g} s for {axes} axes, "
+                f"over the budget of {budget_s:g} s (certificate.budget_s)")
+    else:
+        note = (f"{affordable} of up to {full} solves per axis, predicted at {per_solve:.3g} s each, fit the budget "
+                f"of {budget_s:g} s (certificate.budget_s)")
+    return {"predicted_solve_s": per_solve, "solves_per_axis": affordable, "full_search_solves": full,
+            "budget_s": budget_s, "note": note}
+
+
+def _axis_entry(axis: SaturatedAxis, box: tuple[float, float], u0: float | None, x0: np.ndarray, history: str,
+                split: float, max_solves: int) -> dict[str, Any]:
+    """One axis of :func:`certify_region`'s ``axes``."""
+    entry: dict[str, Any] = {"box_mps2": list(box), "limit_mps2": u0}
+    if u0 is None:
+        return {**entry, "status": "not_certified", "inside": False, "covered_fraction": 0.0,
+                "reason": "the box does not contain zero acceleration"}
+    res = solve_region(axis, u0, x0, history, split, max_solves)
+    frac = res.fraction if res.feasible else 0.0
+    status = "certified" if res.feasible else ("skipped" if res.truncated else "not_certified")
+    return {**entry, "status": status, "verified": res.verified, "worst_slack": res.worst if res.feasible else None,
+            "v_initial": res.v_initial if res.feasible else None,
+            "history_peak": res.peak if res.feasible else None,
+            "covered_fraction": None if math.isinf(frac) else frac,
+            "inside": bool(res.feasible and frac >= 1.0), "solves": res.solves, "search_finished": not res.truncated}
+
+
+def scenario_region(scenario, envelope=None, budget_s: float | None = None) -> dict[str, Any]:
     """The ``region`` block of a scenario's certificate: the reference's loop
     (:func:`cosim.stability.loop.loop_from_scenario` with ``model="reference"``) under the point-mass
-    envelope's box at the reference speed; ``not_applicable`` without an envelope."""
+    envelope's box at the reference speed, within ``budget_s`` (:func:`certify_region`); ``not_applicable``
+    without an envelope."""
     from cosim.stability.loop import loop_from_scenario
 
     if envelope is None:
@@ -573,7 +685,8 @@ def scenario_region(scenario, envelope=None) -> dict[str, Any]:
     if speed == 0 or np.any(np.asarray(scenario.reference.acceleration_mps2) != 0):
         return {"status": "not_applicable", "reason": "needs a reference in straight unaccelerated flight"}
     loop = loop_from_scenario(scenario, "reference")
-    return certify_region(loop, envelope_box(envelope, speed), initial_errors(scenario), scenario.initial.history)
+    return certify_region(loop, envelope_box(envelope, speed), initial_errors(scenario), scenario.initial.history,
+                          budget_s=budget_s)
 
 
 def describe_region(region: dict[str, Any]) -> str:
@@ -583,5 +696,8 @@ def describe_region(region: dict[str, Any]) -> str:
         return f"{region.get('status')}: {region.get('reason', '')}"
     frac, v = region.get("covered_fraction"), region.get("v_initial")
     share = "all" if frac is None else f"{100 * frac:.3g} %"
+    search = region.get("search") or {}
+    cut = any(not a.get("search_finished", True) for a in (region.get("axes") or {}).values())
     return (("initial state inside" if region.get("inside") else "initial state outside")
-            + f" (V = {'-' if v is None else format(v, '.4g')}; the certificate covers {share} of the initial error)")
+            + f" (V = {'-' if v is None else format(v, '.4g')}; the certificate covers {share} of the initial error"
+            + (f"; the search was cut short by the budget: {search['note']})" if cut else ")"))
