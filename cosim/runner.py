@@ -96,21 +96,22 @@ def region_events(cert: dict[str, Any] | None) -> list[Event]:
     the time budget cut short is a warning too: the check before the flight was not made."""
     region = (cert or {}).get("region") or {}
     status = region.get("status")
+    loop = "the aircraft's loop" if region.get("reference") else "the loop"
     if status == "not_certified":
         return [Event("preflight", "aircraft", 0.0, "warning", (),
-                      "no region of attraction is certified under the aircraft's acceleration box: "
+                      f"no region of attraction of {loop} is certified under the aircraft's acceleration box: "
                       + str(region.get("reason", "")))]
     if status == "skipped":
         return [Event("preflight", "aircraft", 0.0, "warning", (),
-                      "the region of attraction under the aircraft's acceleration box was not searched to the end: "
-                      + str(region.get("reason", "")))]
+                      f"the region of attraction of {loop} under the aircraft's acceleration box was not searched "
+                      "to the end: " + str(region.get("reason", "")))]
     if status != "certified" or region.get("inside"):
         return []
     v, frac = region.get("v_initial"), region.get("covered_fraction")
     share = "none" if not frac else f"{100 * frac:.3g} %"
     return [Event("preflight", "aircraft", 0.0, "warning", (), (
-        f"the initial state lies outside the certified region of attraction (V = {v:.3g}, the certificate covers "
-        f"{share} of the initial error)"), figures={"v_initial": v, "covered_fraction": frac})]
+        f"the initial state lies outside the certified region of attraction of {loop} (V = {v:.3g}, the "
+        f"certificate covers {share} of the initial error)"), figures={"v_initial": v, "covered_fraction": frac})]
 
 
 def fly_models(scenario, progress: bool = False, model=None, model_error: str | None = None) -> RunResult:

@@ -104,11 +104,10 @@ def _print_certificate(res: dict[str, Any], title: str) -> None:
                   f"{describe_margin(craft.get('exact_margin'))}"
                   + (f"; with the law held at the control rate {describe_margin(held)}" if held else ""),
                   highlight=False, markup=False)
-    if (res.get("region") or {}).get("status"):
-        from cosim.stability.region import describe_region
+    from cosim.stability.region import region_rows
 
-        con.print(f"region of attraction under saturation: {describe_region(res['region'])}",
-                  highlight=False, markup=False)
+    for label, line in region_rows(res.get("region") or {}):
+        con.print(f"{label}: {line}", highlight=False, markup=False)
     from cosim.stability.report import describe_graph
 
     for g in res.get("graphs") or []:

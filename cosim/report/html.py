@@ -36,7 +36,7 @@ from cosim.metrics import pairwise_distances, settling_time
 from cosim.report import plots
 from cosim.results import RunResult, to_jsonable
 from cosim.stability.margin import describe_margin
-from cosim.stability.region import describe_region
+from cosim.stability.region import region_rows
 from cosim.stability.report import describe_graph
 
 #: Resolution of the embedded figures (dots per inch).
@@ -312,9 +312,7 @@ def certificate_view(cert: dict[str, Any] | None) -> dict[str, Any] | None:
     other += [list(describe_graph(g)) for g in cert.get("graphs") or []]
     if cert.get("graphs_note"):
         other.append(["graphs in force: not covered", str(cert["graphs_note"])])
-    region = cert.get("region") or {}
-    if region.get("status"):
-        other.append(["region of attraction under saturation", describe_region(region)])
+    other += [list(row) for row in region_rows(cert.get("region") or {})]
     try:
         raw = json.dumps(to_jsonable(cert), indent=1)
     except (TypeError, ValueError):

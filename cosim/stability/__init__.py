@@ -9,8 +9,9 @@
 * :mod:`.margin` -- the exact constant-delay margin of each loop; :mod:`.spectrum` -- crossings and roots.
 * :mod:`.jensen`, :mod:`.lmi`, :mod:`.smallgain` -- the certificates; :mod:`.verify` -- the independent checks.
 * :mod:`.error_system` -- ``(A0, A1)`` per axis and the exact symmetry splitting.
-* :mod:`.region` -- the certified region of attraction under acceleration saturation
-  (:func:`certify_region`, :func:`scenario_region`) and whether the initial state lies inside.
+* :mod:`.saturation` -- the loop with its acceleration saturation made explicit, the region-of-attraction
+  LMI and its check; :mod:`.region` -- the certified region for a scenario (the aircraft's loop and the
+  reference's; :func:`certify_region`, :func:`scenario_region`) and whether the initial state lies inside.
 """
 
 from cosim.stability.certificate import Bound, Certificate, CertStatus

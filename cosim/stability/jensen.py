@@ -183,13 +183,15 @@ def _vertex_systems(system: DelaySystem, decay_rate: float):
 
 
 def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.ndarray], v: dict,
-                schur: bool = False):
+                schur: bool = False, inputs: tuple = (), extra: tuple = ()):
     """Phi (a cvxpy block matrix) at one vertex.
 
     With ``schur`` every term ``h^2 y'' R y'`` is moved into a border by Schur's complement,
     ``[[Phi_0, h (R C G)'], [h R C G, -R]] < 0  <=>  Phi_0 + h^2 (C G)' R (C G) < 0`` (R > 0): the border is
     linear in R and keeps the sparsity of ``G`` (x' = G zeta), where the term itself couples every pair of an
-    agent's neighbours (two hops).
+    agent's neighbours (two hops). ``inputs``: further ``(block, matrix)`` terms of x' on blocks that the
+    caller added to ``lay`` (the dead zone of :mod:`cosim.stability.saturation`); ``extra``: further
+    ``(i, j, expression)`` terms of Phi.
     """
     import cvxpy as cp
 
@@ -211,7 +213,7 @@ def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.nd
                     add(bj, bi, term.T)
 
     # G: x' = sum_b G_b zeta_b
-    g = [(0, a)] + [(lay.delayed_block(k, ch), bs[k]) for k, ch in enumerate(system.channels)]
+    g = [(0, a)] + [(lay.delayed_block(k, ch), bs[k]) for k, ch in enumerate(system.channels)] + list(inputs)
     quad([(0, np.eye(system.size))], v["P"], g)  # x'P x' + x''P x  (He)
     for k, ch in enumerate(system.channels):
         c = ch.c
@@ -249,6 +251,8 @@ def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.nd
             if ch.rate is not None:
                 quad(now, v[f"Q_{k}"])
                 quad(var, (1.0 - ch.rate) * v[f"Q_{k}"], sign=-1.0)
+    for i, j, expr in extra:
+        add(i, j, expr)
     sizes = [s for _n, s in lay.blocks]
     for h, r_mat, ydot in border:
         new = len(sizes)
@@ -560,7 +564,9 @@ def solve_jensen(system: DelaySystem, decay_rate: float = 0.0, keep_values: bool
         nv += 1
     cons.append(sum(cp.trace(v[k]) for k, (_s, sym) in shapes.items() if sym) == 1)
     cons.append(t <= 1)
-    prob = cp.Problem(cp.Maximize(t), cons)
+    with warnings.catch_warnings():  # cvxpy's advice on compile speed for many-channel LMIs: not for users
+        warnings.filterwarnings("ignore", message=".*too many subexpressions.*")
+        prob = cp.Problem(cp.Maximize(t), cons)
     t0 = time.perf_counter()
     status = _solve(prob, structure)
     elapsed = time.perf_counter() - t0

@@ -206,7 +206,7 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
     if any(f.kind in GRAPH_FAULTS for f in scenario.faults):
         out["graphs"] = graphs_in_force(scenario, flown, chosen, options)
         out["graphs_note"] = GRAPHS_NOTE
-    out["region"] = _region(scenario, envelope, options.budget_s)
+    out["region"] = _region(scenario, envelope, options.budget_s, lags)
     return out
 
 
@@ -264,12 +264,12 @@ def graphs_in_force(scenario, flown: LoopDescription, criteria: tuple[Criterion,
     return rows
 
 
-def _region(scenario, envelope, budget_s: float | None) -> dict[str, Any]:
+def _region(scenario, envelope, budget_s: float | None, lags: dict | None) -> dict[str, Any]:
     """The region block; a failure of its solver costs this block only."""
     from cosim.stability.region import scenario_region
 
     try:
-        return _clean(scenario_region(scenario, envelope, budget_s))
+        return _clean(scenario_region(scenario, envelope, budget_s, lags))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         return {"status": "not_certified", "reason": f"the region's computation failed: {type(exc).__name__}: {exc}"}
 

@@ -92,10 +92,17 @@ def _pick(total: int, start: int, rows: int) -> np.ndarray:
     return e
 
 
-def jensen_matrices(system: DelaySystem, values: dict[str, np.ndarray], decay_rate: float = 0.0):
-    """The positive and negative matrices of the Jensen certificate for ``values`` (one Phi per vertex)."""
+def jensen_matrices(system: DelaySystem, values: dict[str, np.ndarray], decay_rate: float = 0.0,
+                    inputs: np.ndarray | None = None):
+    """The positive and negative matrices of the Jensen certificate for ``values`` (one Phi per vertex).
+
+    ``inputs`` ``(m, p)``: a further signal w in x' (``x' = ... + inputs w``), appended to zeta after the
+    samples of :func:`_signals` (its last p entries); Phi then bounds V' for every w.
+    """
     total, ids = _signals(system)
     m = system.size
+    extra = 0 if inputs is None else inputs.shape[1]
+    total += extra
     ex = _pick(total, 0, m)
     positive = [values["P"]]
     delayed = []
@@ -117,6 +124,8 @@ def jensen_matrices(system: DelaySystem, values: dict[str, np.ndarray], decay_ra
     a = system.a + decay_rate * np.eye(m)
     for combo in itertools.product(*choices):
         gmat = a @ ex + sum(b @ e for b, e in zip(combo, delayed, strict=True))  # x' = gmat zeta
+        if extra:
+            gmat = gmat + inputs @ _pick(total, total - extra, extra)
         phi = ex.T @ values["P"] @ gmat
         phi = phi + phi.T
         for k, ch in enumerate(system.channels):
