@@ -142,6 +142,34 @@ def test_functional_closed_form_matches_quadrature(axis, unit):
         assert peak == pytest.approx(max(xs[0] @ v["P"] @ xs[0], xs[-1] @ v["P"] @ xs[-1]), rel=1e-9)
 
 
+def test_interval_channels_closed_form_matches_quadrature():
+    """V(phi) of a moving history for the lagged, held loop, whose channels have delays in [h_min, h_max]
+    with h_min > 0 (S0, R0 on [t - h_min, t]; S1, R1 on [t - h_max, t - h_min]): every term of the functional
+    by quadrature over the history, from its definition."""
+    lag_axis = saturated_axes(lag_loop())[0]
+    x0 = pad_error(lag_axis, X0)
+    res = solve_region(lag_axis, 1.0, x0, "moving")
+    v = res.values
+    value = x0 @ v["P"] @ x0
+    for k, ch in enumerate(lag_axis.system.channels):
+        e = ch.c @ (lag_axis.kinematics @ x0)  # y' along the straight-flight history
+
+        def integral(mat, lo, hi, y0=ch.c @ x0, e=e):
+            s = np.linspace(-hi, -lo, 4001)
+            ys = y0[None, :] + s[:, None] * e[None, :]
+            return np.trapezoid(np.einsum("si,ij,sj->s", ys, mat, ys), s)
+
+        def double(mat, lo, hi, e=e):  # int_{-hi}^{-lo} int_s^0 y'' M y' dtheta ds
+            s = np.linspace(-hi, -lo, 4001)
+            return np.trapezoid(-s, s) * (e @ mat @ e)
+
+        assert ch.h_min > 0 and not ch.constant
+        value += integral(v[f"S0_{k}"], 0.0, ch.h_min) + ch.h_min * double(v[f"R0_{k}"], 0.0, ch.h_min)
+        value += integral(v[f"S1_{k}"], ch.h_min, ch.h_max)
+        value += (ch.h_max - ch.h_min) * double(v[f"R1_{k}"], ch.h_min, ch.h_max)
+    assert history_measure(lag_axis, v, x0, "moving")[0] == pytest.approx(value, rel=1e-6)
+
+
 @pytest.mark.parametrize("kind", ["constant", "sinusoidal"])
 def test_states_inside_converge_under_saturation(axis, unit, kind):
     """Random constant histories on the certified boundary (V = 0.99) converge, at a constant delay d and at a

@@ -380,7 +380,10 @@ def verify_region(axis: SaturatedAxis, values: dict[str, np.ndarray], u0: float)
 
     shapes = variable_shapes(axis.system)
     need = {**{k: s for k, (s, _sym) in shapes.items()}, "T": axis.n}
-    if any(k not in values or np.shape(values[k]) != (s, s) for k, s in need.items()) or "Z" not in values:
+    k_s, _c_s = axis.sector_gain()
+    if any(k not in values or np.shape(values[k]) != (s, s) for k, s in need.items()):
+        return False, -math.inf
+    if np.shape(values.get("Z")) != k_s.shape:
         return False, -math.inf
     if not all(np.all(np.isfinite(values[k])) for k in (*need, "Z")):
         return False, -math.inf
