@@ -166,7 +166,8 @@ _PRECEDENCE = (EXIT_INTERRUPTED, EXIT_INTERNAL_ERROR, EXIT_FAILED, EXIT_DIVERGED
                EXIT_NOT_CONVERGED, EXIT_OK)
 
 
-def exit_code(outcomes: dict[str, Outcome], events: list[Event] | tuple[Event, ...] = ()) -> int:
+def exit_code(outcomes: dict[str, Outcome], events: list[Event] | tuple[Event, ...] = (),
+              internal_error: bool = False) -> int:
     """The exit code of a run from each model's outcome and the events (table in the module docstring).
 
     Parameters
@@ -176,6 +177,8 @@ def exit_code(outcomes: dict[str, Outcome], events: list[Event] | tuple[Event, .
     events : sequence of Event
         The run's events; any blocking one (:data:`BLOCKING_SEVERITIES`) makes the code at least
         :data:`EXIT_SAFETY`.
+    internal_error : bool
+        A part of the run (the certificate) failed with an internal error: :data:`EXIT_INTERNAL_ERROR`.
 
     Returns
     -------
@@ -187,5 +190,7 @@ def exit_code(outcomes: dict[str, Outcome], events: list[Event] | tuple[Event, .
         codes.add(EXIT_SAFETY)
     if any(e.severity == "divergence" for e in events):
         codes.add(EXIT_DIVERGED)
+    if internal_error:
+        codes.add(EXIT_INTERNAL_ERROR)
     codes.add(EXIT_OK)
     return next(c for c in _PRECEDENCE if c in codes)

@@ -137,10 +137,12 @@ class RunResult:
                                                ("jsbsim", self.jsbsim)) if traj is not None}
 
     def exit_code(self) -> int:
-        """The exit code of this run (:func:`cosim.outcomes.exit_code`)."""
+        """The exit code of this run (:func:`cosim.outcomes.exit_code`); a certificate that failed with an
+        internal error (its ``error`` key, or a region block that failed) makes it 1: the flight's data are
+        kept, but a part of the run's answer is missing because of a bug."""
         from cosim.outcomes import exit_code
 
-        return exit_code(self.outcomes, self.events)
+        return exit_code(self.outcomes, self.events, internal_error=certificate_error(self.certificate) is not None)
 
     @property
     def t(self) -> np.ndarray:
@@ -264,3 +266,14 @@ def to_jsonable(obj: Any) -> Any:
         f = float(obj)
         return f if np.isfinite(f) else None
     return obj
+
+
+def certificate_error(cert: dict[str, Any] | None) -> str | None:
+    """The internal error of a run's certificate (its computation raised, or its region block's did), or
+    ``None``."""
+    if not cert:
+        return None
+    if "error" in cert:
+        return str(cert["error"])
+    region = cert.get("region") or {}
+    return str(region.get("reason")) if region.get("status") == "error" else None

@@ -97,6 +97,10 @@ def region_events(cert: dict[str, Any] | None) -> list[Event]:
     region = (cert or {}).get("region") or {}
     status = region.get("status")
     loop = "the aircraft's loop" if region.get("reference") else "the loop"
+    if status == "error":
+        return [Event("preflight", "aircraft", 0.0, "warning", (),
+                      f"the region of attraction of {loop} could not be computed (an internal error, exit code 1): "
+                      + str(region.get("reason", "")))]
     if status == "not_certified":
         return [Event("preflight", "aircraft", 0.0, "warning", (),
                       f"no region of attraction of {loop} is certified under the aircraft's acceleration box: "

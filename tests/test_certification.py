@@ -59,6 +59,15 @@ def test_per_link_delays_single_channel_lmis_are_not_applicable_jensen_and_small
     assert sum(ch.name.startswith("link") for ch in system.channels) == 4
 
 
+def test_a_loop_without_delay_is_an_ode_jensen_certifies_it_the_single_channel_lmis_do_not_apply():
+    """No delay at all (``delay.kind = "none"`` or a zero constant, continuous law): no delay channel, so the
+    single-channel criteria are not applicable (they used to crash), and jensen's functional is P alone."""
+    loop = ideal_loop(topo.paper(), 1.0, 1.0, 0.0, 0.0, constant=True)
+    st = statuses(loop)
+    assert st["paper"] == st["delay_independent"] == st["wirtinger"] == "not_applicable"
+    assert st["jensen"] == st["small_gain"] == "certified"
+
+
 def test_packets_and_the_hold_make_the_delay_a_sawtooth_without_a_rate_bound():
     sc = load_scenario(PAPER, {"network.semantics": "packet", "network.broadcast_rate_hz": 10.0,
                                "network.loss_probability": 0.05, "network.max_consecutive_losses": 2})

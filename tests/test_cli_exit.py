@@ -49,6 +49,18 @@ def test_exit_code_from_outcomes_and_events():
     assert exit_code({**slow, "jsbsim": Outcome("diverged")}, [close]) == 5
     assert exit_code({"reference": ok, "jsbsim": Outcome("failed")}, []) == 6
     assert exit_code({"reference": Outcome("interrupted"), "jsbsim": Outcome("failed")}, []) == 130
+    assert exit_code({"reference": ok, "jsbsim": ok}, [], internal_error=True) == 1
+
+
+def test_a_certificate_that_failed_is_an_internal_error():
+    """A certificate whose computation raised (or whose region block did) makes the run exit 1, however well
+    the fleet flew: part of the run's answer is missing because of a bug."""
+    from cosim.results import certificate_error
+
+    assert certificate_error({"error": "ValueError: x"}) == "ValueError: x"
+    assert certificate_error({"criteria": {}, "region": {"status": "error", "reason": "failed: y"}}) == "failed: y"
+    assert certificate_error({"criteria": {}, "region": {"status": "not_certified", "reason": "z"}}) is None
+    assert certificate_error(None) is None
 
 
 @pytest.mark.slow  # about 10 s: two certificates and a 90 s reference run of 10 agents

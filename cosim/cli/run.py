@@ -61,7 +61,7 @@ def certificate_line(cert: dict[str, Any] | None) -> str | None:
     if not cert:
         return None
     if "error" in cert:
-        return f"certificate failed: {cert['error']}"
+        return f"certificate failed (an internal error, exit code 1; the flight's data are kept): {cert['error']}"
     by_status: dict[str, list[str]] = {}
     for name, c in (cert.get("criteria") or {}).items():
         by_status.setdefault(c.get("status", "?"), []).append(name)

@@ -444,6 +444,8 @@ class _SingleChannel(LmiCriterion):
             return reason
         if loop.per_link:
             return "per-link delays: the criterion is written for one delay signal shared by every link"
+        if loop.hold_s == 0 and loop.lags is None and loop.effective_max_delay_s == 0:
+            return "the loop has no delay (an ODE: its exact margin's roots decide, and jensen certifies it)"
         if loop.hold_s > 0 or loop.lags is not None:
             return ("the law's sample-and-hold or the aircraft's dead time delays the own state too: the criterion "
                     "has one delay channel (use jensen or small_gain)")

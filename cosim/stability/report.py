@@ -270,8 +270,8 @@ def _region(scenario, envelope, budget_s: float | None, lags: dict | None) -> di
 
     try:
         return _clean(scenario_region(scenario, envelope, budget_s, lags))
-    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        return {"status": "not_certified", "reason": f"the region's computation failed: {type(exc).__name__}: {exc}"}
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # a bug: the run exits 1 (results.py)
+        return {"status": "error", "reason": f"the region's computation failed: {type(exc).__name__}: {exc}"}
 
 
 #: the loop's delay when ``certify_topology`` is asked for d* only (s)

@@ -173,6 +173,8 @@ def saturated_axes(loop: LoopDescription) -> list[SaturatedAxis]:
         if any(len(ch.b_vertices) != 1 for ch in system.channels):
             raise ValueError("a channel with a varying matrix (velocity_predict) is not covered")
         reduced, _labels = reduce_outputs(system, np.tile(np.arange(n), c))
+        # a channel with no delayed terms (a lone agent's neighbours) reduces to no output: it adds nothing
+        reduced = reduced.with_channels(tuple(ch for ch in reduced.channels if ch.c.shape[0] > 0))
         ks = tuple(_factor(b, ch.b_vertices[0], f"channel {ch.name!r}") for ch in reduced.channels)
         if np.any(k0 != 0) or not reduced.channels:
             sector = -1
