@@ -26,7 +26,10 @@ models that growth is bounded by the geometry of a turn: a UAV ahead of its slot
 the bank limit takes pi V / (g tan mu_max), 9 s at 20 m/s and 35 deg) and then closes, so its envelope grows
 for one or two windows, not four (60 s) in a row, and not to three times where it started; once acquired, a
 converging loop's envelope only shrinks. The ideal reference converges or diverges exponentially, and the
-fast test sees the growth well before its numerical blow-up.
+fast test sees the growth well before its numerical blow-up. The run's last window counts when it is at
+least half a window long (its maximum can only be lower than a whole window's, so it cannot fake growth);
+a run shorter than 2.5 windows (37.5 s) cannot show a divergence, nor one shorter than 4.5 windows (67.5 s)
+a steady growth, and ``cosim run`` warns before it flies (:func:`shortest_divergence_run_s`).
 
 **Speed and altitude envelope.** Airspeed above ``max_speed_mps`` (default twice the fastest initial or
 reference speed: full throttle in level flight gains some tens of per cent, twice is a dive) or altitude
@@ -71,6 +74,14 @@ SURFACES = ("aileron", "elevator", "rudder", "throttle")
 #: windows; the slow test by this fraction in each of ``divergence_windows`` windows.
 FAST_WINDOWS = 2
 SLOW_GROWTH = 0.05
+#: the run's last window counts when it is at least this share of a whole one
+PARTIAL_WINDOW = 0.5
+
+
+def shortest_divergence_run_s(cfg) -> tuple[float, float]:
+    """``(fast, slow)``: the shortest run (s) in which the fast and the slow divergence tests can fire."""
+    w = float(cfg.divergence_window_s)
+    return (FAST_WINDOWS + PARTIAL_WINDOW) * w, (cfg.divergence_windows + PARTIAL_WINDOW) * w
 #: Default overspeed limit: this many times the fastest initial or reference speed. A propeller aircraft
 #: chasing its slot at full throttle gains some tens of per cent over its cruise speed; twice it means a dive.
 OVERSPEED_FACTOR = 2.0
@@ -177,6 +188,8 @@ def divergence_time(t: np.ndarray, error: np.ndarray, cfg, tolerance_m: float) -
     floor = cfg.divergence_factor * max(e0, tolerance_m)
     edges = np.arange(t[0], t[-1] + 1e-9, w)
     idx = np.searchsorted(t, edges)
+    if t[-1] - edges[-1] >= PARTIAL_WINDOW * w:  # the run's last, partial window: its maximum can only be lower
+        edges, idx = np.append(edges, t[-1]), np.append(idx, len(t))  # than a whole one's, so growth is not faked
     env = []
     for a, b in itertools.pairwise(idx):
         seg = error[a:b]

@@ -52,8 +52,9 @@ def certificate(scenario, model=None) -> dict[str, Any]:
 def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
     """Warnings before anything flies: the aircraft's loop (identified lags, the network, the law's hold)
     is certified by no criterion, or its exact constant-delay margin is below the scenario's delay bound; the
-    initial state lies outside the certified region of attraction under saturation (or none is certified)."""
-    events = region_events(cert)
+    initial state lies outside the certified region of attraction under saturation (or none is certified); the
+    run is too short for the divergence tests."""
+    events = region_events(cert) + short_run_events(scenario)
     craft = (cert or {}).get("aircraft")
     if not craft:
         return events
@@ -89,6 +90,24 @@ def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
     if block.get("exact_margin_sampled"):
         return block.get("exact_margin_sampled_s"), True
     return block.get("exact_margin_s"), False
+
+
+def short_run_events(scenario) -> list[Event]:
+    """A warning when ``duration_s`` is too short for the monitors' divergence tests
+    (:func:`cosim.monitors.shortest_divergence_run_s`): a diverging fleet would then end ``not_converged``."""
+    from cosim.monitors import shortest_divergence_run_s
+
+    cfg = scenario.monitors
+    fast, slow = shortest_divergence_run_s(cfg)
+    t = float(scenario.duration_s)
+    if t >= slow:
+        return []
+    which = ("neither test can fire, so a diverging fleet ends 'not converged'" if t < fast else
+             "only an error that doubles every window is caught; a fleet diverging more slowly ends 'not converged'")
+    return [Event("preflight", "monitors", 0.0, "warning", (), (
+        f"the run ({t:g} s) is too short for the divergence tests ({fast:g} s for an error doubling every window, "
+        f"{slow:g} s for a steady growth; monitors.divergence_window_s = {cfg.divergence_window_s:g} s): {which}; "
+        "fly longer or shorten the window"))]
 
 
 def region_events(cert: dict[str, Any] | None) -> list[Event]:

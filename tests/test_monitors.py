@@ -1,0 +1,52 @@
+"""The divergence monitor (cosim.monitors.divergence_time) on errors of known growth: an exponential whose
+growth per window is known in closed form, a converging one, a plateau; and the runs too short for it."""
+
+import math
+
+import numpy as np
+
+from cosim.monitors import divergence_time, shortest_divergence_run_s
+from cosim.runner import short_run_events
+from cosim.scenario import MonitorsConfig, load_scenario
+
+CFG = MonitorsConfig()  # 15 s windows, doubling twice or 5 % in four windows, above 3x the start
+TOL = 1.0
+
+
+def grid(duration_s, rate_hz=20.0):
+    return np.arange(0.0, duration_s + 1e-9, 1.0 / rate_hz)
+
+
+def test_a_doubling_error_is_caught_in_a_run_with_a_partial_last_window():
+    """e = 15 exp(t / 12): the envelope grows by e^(15/12) = 3.5x per whole window; a 40 s run has two whole
+    windows and a last one of 10 s (2/3 of a window), whose maximum 15 e^(40/12) is 2.3x the one before."""
+    t = grid(40.0)
+    hit = divergence_time(t, 15.0 * np.exp(t / 12.0), CFG, TOL)
+    assert hit is not None and hit[0] == 40.0
+    assert hit[1] == 15.0 * math.exp(40.0 / 12.0)
+    fast, _slow = shortest_divergence_run_s(CFG)
+    t = grid(fast - 1.0)  # the last window under half a window: not counted, nothing can fire
+    assert divergence_time(t, 15.0 * np.exp(t / 12.0), CFG, TOL) is None
+
+
+def test_converging_and_levelling_errors_do_not_fire():
+    t = grid(120.0)
+    assert divergence_time(t, 100.0 * np.exp(-t / 5.0), CFG, TOL) is None
+    plateau = np.minimum(15.0 * np.exp(t / 12.0), 200.0)  # grows 13x, then stays: the envelope stops growing
+    assert divergence_time(t, plateau, CFG, TOL) is None
+    # linear growth: window maxima 15 (1 + 15 k / 20), never doubling, each > 5 % above the last; the slow test
+    # fires after four growing windows, at the end of the fifth (75 s; windows are [start, end), so its
+    # maximum is the sample at 74.95 s), where 71.2 m > 3 x 15 m
+    hit = divergence_time(t, 15.0 * (1.0 + t / 20.0), CFG, TOL)
+    assert hit is not None and hit[0] == 75.0 and math.isclose(hit[1], 15.0 * (1.0 + 74.95 / 20.0))
+
+
+def test_a_run_too_short_for_the_tests_is_warned_about():
+    from pathlib import Path
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml",
+                       {"duration_s": 40.0})
+    (event,) = short_run_events(sc)
+    assert event.severity == "warning" and "only an error that doubles" in event.message
+    assert "neither test" in short_run_events(sc.model_copy(update={"duration_s": 20.0}))[0].message
+    assert short_run_events(sc.model_copy(update={"duration_s": 120.0})) == []
