@@ -255,9 +255,17 @@ class NetworkConfig(_Section):
     #: on the remaining graph. ``None``: d + the largest jitter + (k + 1) / broadcast_rate_hz with
     #: k = max(max_consecutive_losses, 4) (:func:`cosim.network.faults.stale_timeout_s`).
     stale_timeout_s: float | None = Field(default=None, gt=0)
-    #: The most consecutive messages a link may lose, as assumed by the certificates' effective delay
-    #: bound (:func:`cosim.network.faults.effective_delay_bound_s`); ``None``: no such assumption.
+    #: The most consecutive messages a link may lose at random: the certificates' effective delay bound
+    #: assumes it (:func:`cosim.network.faults.effective_delay_bound_s`), and the channel enforces it (after k
+    #: losses in a row the next message is delivered); ``None``: no cap, no such assumption.
     max_consecutive_losses: int | None = Field(default=None, ge=0)
+
+    @model_validator(mode="after")
+    def _losses_consistent(self) -> NetworkConfig:
+        if self.max_consecutive_losses == 0 and self.loss_probability > 0:
+            raise ValueError(f"network.max_consecutive_losses: got 0 with loss_probability = {self.loss_probability}"
+                             "; 0 means no message is ever lost: set loss_probability = 0, or allow k >= 1 losses")
+        return self
 
 
 # ----- the network's fault timeline (cosim.network.faults) -----------------------------------------

@@ -188,6 +188,9 @@ SCENARIO_CASES = [
     ("network-rate-zero", REFERENCE, {"network.broadcast_rate_hz": 0.0}, "network.broadcast_rate_hz"),
     ("network-loss-one", REFERENCE, {"network.loss_probability": 1.0}, "network.loss_probability"),
     ("network-loss-negative", REFERENCE, {"network.loss_probability": -0.1}, "network.loss_probability"),
+    ("network-loss-with-no-losses-allowed", REFERENCE, {"network.semantics": "packet", "network.loss_probability": 0.5,
+                                                        "network.max_consecutive_losses": 0},
+     "network.max_consecutive_losses"),
     ("network-rate-above-fdm", REFERENCE, {"network.broadcast_rate_hz": 500.0}, "network.broadcast_rate_hz"),
     # flight
     ("fdm-rate-zero", REFERENCE, {"flight.fdm_rate_hz": 0.0}, "flight.fdm_rate_hz"),

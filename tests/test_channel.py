@@ -159,6 +159,28 @@ def test_an_older_message_arriving_after_a_newer_one_is_ignored():
     assert not np.any(np.isclose(held[round(1.0 * rate):], 0.95))
 
 
+@pytest.mark.parametrize("per_link", [True, False])
+def test_max_consecutive_losses_caps_the_random_losses(per_link):
+    """With 60 % loss and k = 2, no link misses more than 2 messages in a row over 2000 broadcasts (the
+    network the certificates assume), in both packet layouts; without the cap runs of 3 and more occur."""
+    rate, k = 20.0, 2
+
+    def longest_run(cap):
+        ch = Channel(RING3, ConstantDelay(0.1), 0.1, "packet", rate, loss_probability=0.6,
+                     rng=np.random.default_rng(3), max_consecutive_losses=cap, per_link=per_link)
+        worst = 0
+        for step in range(2000):
+            t = step / rate
+            ch.broadcast(t, *fleet(t))
+            view = ch.receive(t + 0.1 + 1e-9)  # the message sent at t has arrived unless lost
+            missed = np.rint((t - view.send_time) * rate)[~np.eye(3, dtype=bool)]
+            worst = max(worst, int(missed.max()))
+        return worst
+
+    assert longest_run(k) == k
+    assert longest_run(None) > k
+
+
 def test_bad_semantics_and_loss_raise_input_error():
     with pytest.raises(InputError, match="semantics"):
         Channel(RING3, ConstantDelay(0.1), 0.1, semantics="magic")
@@ -319,7 +341,7 @@ def test_packets_kept_per_link_deliver_what_the_dense_channel_delivers(history):
     cfg = SimpleNamespace(kind="random", max_delay_s=0.4, max_rate=0.4, per_link=True, correlation_time_s=2.0)
     delay = make_delay(cfg, adj, np.random.default_rng(5))
     common = dict(max_delay_s=0.4, semantics="packet", broadcast_rate_hz=20.0, loss_probability=0.3,
-                  history=history, stale_timeout_s=0.2)
+                  history=history, stale_timeout_s=0.2, max_consecutive_losses=3)
     dense = Channel(adj, delay, rng=np.random.default_rng(9), per_link=False, **common)
     links = Channel(adj, delay, rng=np.random.default_rng(9), **common)
     twin = Channel(adj, delay, rng=np.random.default_rng(9), **common)

@@ -20,13 +20,15 @@ process (:mod:`cosim.network.delay`) whose ``tau(t)`` has shape ``t.shape + (n, 
     * ``history = "constant"``: the first broadcast itself, the DDE's constant initial function (with
       the compensated law it makes a neighbour look |p0| tau ahead until t > tau).
 ``packet``
-    Discrete messages: the message sent at ``t_s`` reaches receiver i at ``t_s + tau_ij(t_s)``
-    unless lost (independently, probability ``network.loss_probability``, from a seeded
-    generator). Each receiver holds the *latest-sent* message that has arrived: a message older
-    than the one held is ignored when it arrives (reordering). Before t_first: with ``"moving"``
-    the virtual broadcasts above were "sent" at t_first - k h (straight-flight states, delay
-    tau(t_first - k h), never lost), and a receiver holds the latest of them that has arrived; with
-    ``"constant"`` a receiver holds the sender's initial broadcast until the first message arrives.
+    Discrete messages: the message sent at ``t_s`` reaches receiver i at ``t_s + tau_ij(t_s)`` unless lost
+    (independently, probability ``network.loss_probability``, from a seeded generator; with
+    ``network.max_consecutive_losses`` = k a link that has lost k in a row delivers the next, so the network
+    is the one the certificates assume -- the draws stay the same, and the fault timeline's burst losses and
+    outages are not capped). Each receiver holds the *latest-sent* message that has arrived: a message older
+    than the one held is ignored when it arrives (reordering). Before t_first: with ``"moving"`` the virtual
+    broadcasts above were "sent" at t_first - k h (straight-flight states, delay tau(t_first - k h), never
+    lost), and a receiver holds the latest of them that has arrived; with ``"constant"`` a receiver holds the
+    sender's initial broadcast until the first message arrives.
 
 Memory is bounded: only broadcasts younger than ``d + margin`` are kept (a ring of fixed size; with
 faults, younger than ``max(d, stale_timeout_s) + margin``).
@@ -98,6 +100,8 @@ class Channel:
         per_link: packet semantics kept per link (:meth:`receive_links`; the same deliveries, bit for bit)
             where there is no fault timeline and the delay process has a value on every link; False keeps
             the ``(n, n)`` layout everywhere.
+        max_consecutive_losses: packet semantics: after this many random losses in a row a link delivers
+            the next message (None: no cap).
     """
 
     def __init__(
@@ -114,6 +118,7 @@ class Channel:
         timeline: FaultTimeline | None = None,
         stale_timeout_s: float | None = None,
         per_link: bool = True,
+        max_consecutive_losses: int | None = None,
     ):
         if history not in ("moving", "constant"):
             raise InputError("initial.history", history, "must be 'moving' or 'constant'")
@@ -135,6 +140,11 @@ class Channel:
         self.delay = delay
         self.semantics = semantics
         self.loss_probability = float(loss_probability)
+        if max_consecutive_losses is not None and not (isinstance(max_consecutive_losses, int | np.integer)
+                                                       and max_consecutive_losses >= 0):
+            raise InputError("network.max_consecutive_losses", max_consecutive_losses, "an integer >= 0, or none")
+        self.max_consecutive_losses = max_consecutive_losses
+        self._loss_run = np.zeros((self.n, self.n), dtype=np.int64)  # random losses in a row, per link
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.history = history
         self.broadcast_interval_s = 1.0 / float(broadcast_rate_hz)
@@ -179,7 +189,8 @@ class Channel:
         timeline = FaultTimeline.from_scenario(scenario) if timeline is None else timeline
         return cls(adjacency, delay, d, net.semantics, net.broadcast_rate_hz, net.loss_probability,
                    scenario.rng("network"), history=scenario.initial.history, timeline=timeline,
-                   stale_timeout_s=stale_timeout_s(scenario), per_link=per_link)
+                   stale_timeout_s=stale_timeout_s(scenario), per_link=per_link,
+                   max_consecutive_losses=getattr(net, "max_consecutive_losses", None))
 
     # ----- sending ---------------------------------------------------------------------
     def broadcast(self, t: float, q: np.ndarray, p: np.ndarray) -> None:
@@ -195,14 +206,15 @@ class Channel:
         self._p[-1] = p
         self.count = min(self.count + 1, self.capacity)
         if self._packets is not None:
-            lost = (self.rng.random((self.n, self.n)) < self.loss_probability)[self.link_rows, self.link_cols] \
-                if self.loss_probability > 0 else None  # the same draws as the (n, n) layout
+            lost = self._random_losses()
+            lost = None if lost is None else lost[self.link_rows, self.link_cols]  # the (n, n) layout's draws
             self._packets.sent(t, self.delay.tau_links(t, self.link_rows, self.link_cols), lost, q, p)
         elif self.semantics == "packet":
             tau = self._delays(t)
             arrival = np.where(self.links, t + tau, np.inf)
-            if self.loss_probability > 0:
-                arrival[self.rng.random((self.n, self.n)) < self.loss_probability] = np.inf
+            lost = self._random_losses()
+            if lost is not None:
+                arrival[lost] = np.inf
             if self._faults is not None:
                 arrival = self._faults.packet_arrival(t, arrival)
             self._arrival[-1] = arrival
@@ -213,6 +225,17 @@ class Channel:
                     np.full((self.n, self.n), float(t)),
                 )
                 self._forget_blocked()
+
+    def _random_losses(self) -> np.ndarray | None:
+        """``(n, n)`` bool: the messages of this broadcast lost at random (None without losses), after the cap
+        on consecutive losses; the counts of losses in a row are kept per link."""
+        if self.loss_probability == 0:
+            return None
+        lost = self.rng.random((self.n, self.n)) < self.loss_probability
+        if self.max_consecutive_losses is not None:
+            lost &= self._loss_run < self.max_consecutive_losses
+            self._loss_run = np.where(lost, self._loss_run + 1, 0)
+        return lost
 
     def _seed_straight_flight(self, t: float, q: np.ndarray, p: np.ndarray) -> None:
         """Fill the ring (but its newest row, shifted in by the first broadcast) with virtual broadcasts
