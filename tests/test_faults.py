@@ -252,6 +252,19 @@ def test_lost_uav_timeline_and_event_say_the_graph_splits():
     assert tl.switch_times == (12.0,)
 
 
+@pytest.mark.parametrize("directed", [False, True])
+def test_a_directed_outage_leaves_the_graph_connected_one_way(directed):
+    """On the paper's star (UAV 3 the hub), link 3 -> 1 down: UAV 1 no longer hears UAV 3, but UAV 3 still
+    hears UAV 1 -- one-way connected, not split; both directions down: UAV 1 is cut off."""
+    sc = scenario([{"kind": "link_down", "time_s": 5.0, "end_s": 9.0, "link": [2, 0], "directed": directed}])
+    (event,) = FaultTimeline.from_scenario(sc).events()
+    assert event.figures["connected"] is False and event.figures["weakly_connected"] is directed
+    if directed:
+        assert "connected one way only" in event.message and "no longer hear" not in event.message
+    else:
+        assert "splits into UAVs {1}, {2, 3}" in event.message
+
+
 # ----- link outages -----------------------------------------------------------------------------
 def expected_packet_hold(ticks, lost_send):
     """Held send time per tick for a link whose messages sent at s are lost where lost_send(s)."""

@@ -437,12 +437,14 @@ class FaultTimeline:
         return GraphInterval(start, end, a, lost, self.components(a, lost), bool(np.array_equal(a, a.T)))
 
     @staticmethod
-    def components(adjacency: np.ndarray, lost: tuple[int, ...] = ()) -> tuple[tuple[int, ...], ...]:
-        """Strongly connected components of the UAVs not in ``lost`` (0-based, each sorted)."""
+    def components(adjacency: np.ndarray, lost: tuple[int, ...] = (), connection: str = "strong"
+                   ) -> tuple[tuple[int, ...], ...]:
+        """Strongly (or, with ``connection="weak"``, weakly) connected components of the UAVs not in ``lost``
+        (0-based, each sorted)."""
         keep = np.setdiff1d(np.arange(adjacency.shape[0]), lost)
         if keep.size == 0:
             return ()
-        _, labels = connected_components(adjacency[np.ix_(keep, keep)] > 0, directed=True, connection="strong")
+        _, labels = connected_components(adjacency[np.ix_(keep, keep)] > 0, directed=True, connection=connection)
         groups = [tuple(keep[labels == c].tolist()) for c in range(labels.max() + 1)]
         return tuple(sorted(groups))
 
@@ -536,17 +538,28 @@ class FaultTimeline:
         a = self.adjacency(t)
         lost = tuple(np.nonzero(self.lost_agents(t))[0].tolist())
         parts = self.components(a, lost)
-        figures.update(connected=len(parts) <= 1, components=[list(p) for p in parts])
+        apart = self.components(a, lost, "weak")
+        figures.update(connected=len(parts) <= 1, components=[list(p) for p in parts],
+                       weakly_connected=len(apart) <= 1)
         graph = "new" if f.kind == "topology_switch" else "remaining"
-        message = f"{head}: {self._connectivity(parts, graph)}"
+        message = f"{head}: {self._connectivity(parts, apart, graph)}"
         return Event("fault", "network", t, "info", agents, message, end, figures)
 
-    def _connectivity(self, parts: tuple[tuple[int, ...], ...], graph: str = "remaining") -> str:
+    def _connectivity(self, parts: tuple[tuple[int, ...], ...], apart: tuple[tuple[int, ...], ...],
+                      graph: str = "remaining") -> str:
+        """What the graph's strongly connected ``parts`` and weakly connected ``apart`` components mean."""
         if len(parts) <= 1:
             return f"the UAVs stay connected and re-form on the {graph} graph"
-        groups = ", ".join("{" + ", ".join(str(i + 1) for i in p) + "}" for p in parts)
-        return (f"the {graph} graph splits into UAVs {groups}, which no longer hear each other; each stays "
-                f"pinned to the reference (alpha = {self.alpha:g} > 0), so every part still converges to its slots")
+
+        def groups(components):
+            return ", ".join("{" + ", ".join(str(i + 1) for i in p) + "}" for p in components)
+
+        pinned = (f"each stays pinned to the reference (alpha = {self.alpha:g} > 0), so every part still converges "
+                  "to its slots")
+        if len(apart) <= 1:  # a directed cut: the parts still hear each other one way
+            return (f"the {graph} graph is connected one way only: UAVs {groups(parts)} each hear one another, and "
+                    f"between these parts messages flow in one direction; {pinned}")
+        return f"the {graph} graph splits into UAVs {groups(apart)}, which no longer hear each other; {pinned}"
 
     def _random_event(self, k: int, f: Any, t: float, end: float | None, figures: dict) -> Event:
         span = f"from {t:g} s " + ("to the end" if end is None else f"to {end:g} s")
