@@ -829,6 +829,13 @@ def check_time_steps(sc: Scenario, adjacency: np.ndarray) -> None:
     above). The JSBSim run holds the law for ``1 / control.control_rate_hz``: a zero-order hold that
     long discretises the same loop, so the control period obeys the same rule.
     """
+    shortest = 2.0 / sc.integration.output_rate_hz  # an output sample after the start: a run to judge
+    if sc.model == "both":
+        shortest = max(shortest, 1.0 / sc.control.control_rate_hz)
+    if sc.duration_s < shortest:
+        raise ValueError(f"duration_s: got {sc.duration_s:g}; must be at least {shortest:g} s (two output samples "
+                         f"at integration.output_rate_hz = {sc.integration.output_rate_hz:g} Hz and one control "
+                         "period): nothing could be judged in a shorter run")
     speed, lam = fastest_mode_rad_s(adjacency, sc.control.alpha, sc.control.gamma)
     scale = 1.0 / speed
     why = (f"the loop's fastest time scale 1/|s| = {scale:.3g} s (s^2 + gamma lam s + lam = 0 with "

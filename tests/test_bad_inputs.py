@@ -187,6 +187,7 @@ SCENARIO_CASES = [
     ("network-semantics-unknown", REFERENCE, {"network.semantics": "udp"}, "network.semantics"),
     ("network-rate-zero", REFERENCE, {"network.broadcast_rate_hz": 0.0}, "network.broadcast_rate_hz"),
     ("network-loss-one", REFERENCE, {"network.loss_probability": 1.0}, "network.loss_probability"),
+    ("duration-shorter-than-two-samples", REFERENCE, {"duration_s": 0.001}, "duration_s"),
     ("network-loss-negative", REFERENCE, {"network.loss_probability": -0.1}, "network.loss_probability"),
     ("network-loss-with-no-losses-allowed", REFERENCE, {"network.semantics": "packet", "network.loss_probability": 0.5,
                                                         "network.max_consecutive_losses": 0},
