@@ -254,7 +254,7 @@ def margin(
             raise InputError("--tau", t, "delays must be finite and >= 0 (s)")
     if not taus:
         m = res["exact_margin_s"]
-        taus = [0.0, 1.0, 2.0, 5.0] if m is None else [0.0, 0.5 * m, m, 1.5 * m]
+        taus = [0.0, 1.0, 2.0, 5.0] if not m else [0.0, 0.5 * m, m, 1.5 * m]  # m = 0: unstable without delay
     blocks = symmetry_blocks(top, alpha, gamma)
     res = {"topology": top.name, "alpha": alpha, "gamma": gamma, **res}
     if tau or max(b.size for b in blocks) <= 10:
