@@ -1,0 +1,45 @@
+"""Gain design (cosim.design): the designed gains are certified for the loop they are designed for, checked
+against the exact constant-delay margin of that loop (an independent computation: the characteristic
+equation's roots); the bandwidth limit is respected; a winner on the grid's edge says so; a bandwidth limit
+no gains meet is refused."""
+
+import pytest
+
+from cosim.design import ALPHAS, GAMMAS, DesignProblem, _edge_notes, bandwidth, candidate, design
+from cosim.errors import InputError
+from cosim.network.topology import from_edges
+from cosim.stability.loop import LoopDescription
+from cosim.stability.margin import loop_margin
+from cosim.stability.sampled import sampled_margin
+
+PATH4 = from_edges(4, [(0, 1), (1, 2), (2, 3)])
+
+
+def held_loop(d, alpha=0.1, gamma=0.2):
+    """A path of 4 with weak gains, the law held at 20 Hz, a shared delay in [0, d] with rate 0.3."""
+    return LoopDescription(PATH4, alpha, gamma, network_delay_s=d, delay_rate=0.3, hold_s=0.05)
+
+
+def test_designed_gains_are_certified_and_inside_the_exact_margin():
+    d = 0.5
+    result = design(DesignProblem(held_loop(d), bandwidth_rad_s=3.0))
+    assert result.alpha in ALPHAS and result.gamma in GAMMAS and result.decay_rate_per_s > 0
+    assert "small_gain" in result.certificate["certified_by"]
+    assert result.bandwidth_rad_s <= 3.0
+    chosen = candidate(held_loop(d), result.alpha, result.gamma, result.weight)
+    assert bandwidth(chosen) == pytest.approx(result.bandwidth_rad_s)
+    # the held law's exact constant-delay margin (the lifted discrete-time loop's spectral radius): a
+    # certificate for every delay signal in [0, d] covers the constant ones, so it must exceed d
+    held = sampled_margin(chosen, continuous=loop_margin(chosen))
+    assert held.value_s > d
+    weak = sampled_margin(held_loop(d), continuous=loop_margin(held_loop(d)))
+    assert weak.value_s < d  # the gains the design replaced lose stability inside the delay class
+
+
+def test_a_winner_on_the_grid_edge_is_noted_and_an_impossible_limit_refused():
+    loop = held_loop(0.5)
+    edge = _edge_notes(candidate(loop, max(ALPHAS), max(GAMMAS), 0.25), loop, (1.0, 0.5, 0.25))
+    assert len(edge) == 1 and "alpha = 1.5" in edge[0] and "gamma = 1.6" in edge[0] and "weight = 0.25" in edge[0]
+    assert _edge_notes(candidate(loop, 0.5, 0.75, 1.0), loop, (1.0, 0.5, 0.25)) == []
+    with pytest.raises(InputError):
+        design(DesignProblem(held_loop(0.5), bandwidth_rad_s=0.01))  # no gains on the grid are that slow
