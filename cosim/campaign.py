@@ -356,7 +356,9 @@ def _finish_run(task: dict[str, Any], result: Any, exc: BaseException | None, t0
         if key in task:
             record[key] = task[key]
     tmp = run_dir.with_name(f".{run_dir.name}.{uuid.uuid4().hex}.tmp")
-    if exc is None and result.status.kind == "interrupted":  # not done: leave no record, a resume runs it again
+    interrupted = exc is None and (result.status.kind == "interrupted" or any(
+        st.kind == "interrupted" for st in getattr(result, "model_status", {}).values()))
+    if interrupted:  # not done (any of its models): leave no record, a resume runs it again
         record.update(status="interrupted", reason=result.status.reason, error=None, summary={},
                       wall_s=time.perf_counter() - t0)
         return record

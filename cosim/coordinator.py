@@ -728,6 +728,13 @@ def fly_pointmass_models(result: RunResult, setup: FlightSetup, model=None, erro
                 result.pointmass, result.model_status["pointmass"] = traj, st
             else:
                 result.extra_trajectories[f"pointmass_{name}"] = traj
+            if st.kind == "interrupted":  # the run is not done: a sweep must not keep it as completed
+                result.model_status["pointmass"] = st
+                result.status = Status("interrupted", reason=f"interrupted by the user in the point-mass model "
+                                       f"({name})", time_s=st.time_s,
+                                       advice="the JSBSim and reference runs are complete; the point-mass data up "
+                                              "to the interruption are kept")
+                break
     except Exception as exc:  # keep the other models
         where = traceback.extract_tb(exc.__traceback__)[-1]
         nan = np.full_like(result.jsbsim.q, np.nan)

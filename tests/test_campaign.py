@@ -372,6 +372,12 @@ def test_a_run_interrupted_by_the_user_is_not_recorded_as_done(tmp_path):
     record = _finish_run(task, result, None, 0.0)
     assert record["status"] == "interrupted"
     assert list((tmp_path / "runs").iterdir()) == []  # no folder, no record.json: not done
+    # the JSBSim flight complete, Ctrl-C in the point-mass model flown after it: not done either
+    late = SimpleNamespace(status=Status("completed", time_s=40.0),
+                           model_status={"jsbsim": Status("completed", time_s=40.0),
+                                         "pointmass": Status("interrupted", "interrupted by the user", 38.8)})
+    assert _finish_run(task, late, None, 0.0)["status"] == "interrupted"
+    assert list((tmp_path / "runs").iterdir()) == []
 
 
 def test_campaign_does_not_import_the_api(tmp_path):
