@@ -43,3 +43,12 @@ def test_missing_scenario_file(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert "none.toml" in r.stderr
+
+
+def test_identify_out_that_is_a_file_is_bad_input(tmp_path):
+    """Checked before the identification flies: exit 2 naming --out, not an internal error after it."""
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    r = cosim("identify", "aerosonde", "--out", str(f))
+    assert r.returncode == 2, r.stderr
+    assert "--out" in r.stderr and "Traceback" not in r.stderr + r.stdout

@@ -53,6 +53,10 @@ def identify_cmd(
     """Identify how AIRCRAFT realises acceleration commands (per axis) and measure its envelope."""
     from cosim.flight.identify import identification
 
+    if out is not None:
+        from cosim.output import check_writable
+
+        check_writable(out)  # before the flights: a file or an unwritable place is bad input, not a crash
     ident = identification(aircraft, speed, altitude, fdm_rate_hz=fdm_rate, cache=not no_cache,
                            records=out is not None)
     r = ident.response
