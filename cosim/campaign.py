@@ -523,7 +523,15 @@ class _PoolExecutor:
 class _DaskExecutor:
     def __init__(self, address: str, timeout_s: float = DASK_CONNECT_TIMEOUT_S):
         from dask.distributed import Client
+        from distributed.comm.addressing import parse_address, parse_host_port
 
+        try:  # the form first: a malformed address would otherwise time out, and its client fail again in __del__
+            scheme, location = parse_address(address)
+            if scheme in ("tcp", "tls", "ws", "wss"):
+                parse_host_port(location)
+        except ValueError as exc:
+            raise InputError("--dask", address, f"must be a Dask scheduler's address, host:port or "
+                             f"tcp://host:port ({exc})") from None
         try:
             self.client = Client(address, timeout=timeout_s, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:

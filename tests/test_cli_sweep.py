@@ -81,6 +81,17 @@ def test_dead_dask_address_exit_code_2_without_hanging(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("address", ["foo", "tcp://127.0.0.1:notaport"])
+def test_malformed_dask_address_exit_code_2_at_once(tmp_path, address):
+    """A malformed address is refused by its form, before any connection (it used to time out and print the
+    client's traceback from its __del__)."""
+    f = tmp_path / "s.toml"
+    f.write_text(f'name = "d"\nbase = "{PAPER}"\n[grid]\nseed = [1]\n')
+    r = cosim("sweep", str(f), "--dask", address, "--out", str(tmp_path / "out"), timeout=240)
+    assert r.returncode == 2, r.stderr
+    assert "--dask" in r.stderr and "host:port" in r.stderr and "Traceback" not in r.stderr + r.stdout
+
+
 def test_workers_and_dask_together_exit_code_2(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text(f'name = "d"\nbase = "{PAPER}"\n[grid]\nseed = [1]\n')
