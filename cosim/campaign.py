@@ -638,6 +638,21 @@ def build_table(plan: SweepPlan, records: dict[str, dict[str, Any]],
     return pd.DataFrame({c: _column([row.get(c) for row in rows]) for c in cols})
 
 
+def unmatched_metrics(plan: SweepPlan, records: dict[str, dict[str, Any]],
+                      certificates: dict[str, dict[str, Any]] | None = None) -> list[str]:
+    """The sweep file's ``metrics`` globs that match no column of any completed run (a misspelt glob would
+    otherwise drop its columns in silence); empty when no run completed (nothing to match against)."""
+    if plan.spec.metrics is None:
+        return []
+    every = SweepPlan(plan.spec.model_copy(update={"metrics": None}), plan.sweep_file, plan.runs, plan.override_keys)
+    full = build_table(every, records, certificates)
+    done = full[full["status"] == "completed"]
+    if done.empty:
+        return []
+    columns = [c for c in done.columns if done[c].notna().any()]
+    return [g for g in plan.spec.metrics if not any(fnmatch.fnmatchcase(c, g) for c in columns)]
+
+
 @dataclass
 class SweepResult:
     """What a sweep produced.
@@ -824,12 +839,14 @@ def run_sweep(
 
     table = build_table(plan, records, certs)
     _write_table(table, out_dir)
+    unmatched = unmatched_metrics(plan, records, certs)
     timing = {
         "executor": executor.name, "wall_s": time.perf_counter() - t_start, "runs": len(plan.runs),
         "computed": len(plan.runs) - skipped, "skipped": skipped,
         "failed": int((table["status"] == "failed").sum()), "failed_now": failed_here,
         "batch_errors": sum("batch_error" in records[r.run_id] for r in todo if r.run_id in records),
         "run_wall_s_sum": float(sum((records[r.run_id].get("wall_s") or 0.0) for r in todo if r.run_id in records)),
+        "unmatched_metrics": unmatched,
     }
     _write_atomic(out_dir / "timing.json", json.dumps(timing, indent=2) + "\n")
     result = SweepResult(table=table, out=out_dir, plan=plan, records=records, timing=timing)

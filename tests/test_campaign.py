@@ -418,3 +418,15 @@ def test_sweep_runs_are_judged_and_saved_like_single_runs(tmp_path):
     assert got == single
     pd.testing.assert_frame_equal(pd.read_parquet(swept / "timeseries.parquet"),
                                   pd.read_parquet(tmp_path / "single" / "timeseries.parquet"), check_exact=True)
+
+
+def test_a_metrics_glob_that_matches_nothing_is_reported(tmp_path):
+    """A misspelt ``metrics`` glob would drop its columns in silence: the sweep names it (timing and CLI)."""
+    from cosim.campaign import run_sweep
+
+    ideal = ROOT / "scenarios" / "paper_ideal.toml"
+    f = write(tmp_path / "m.toml", f'name = "m"\nbase = "{ideal}"\ncertificate = false\n'
+                                   'metrics = ["ref.*", "nosuch.*"]\n[grid]\nduration_s = [5.0]\n')
+    res = run_sweep(f, workers=1, out=tmp_path / "out", report=False)
+    assert res.timing["unmatched_metrics"] == ["nosuch.*"]
+    assert any(c.startswith("ref.") for c in res.table.columns)

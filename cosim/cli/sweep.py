@@ -43,5 +43,9 @@ def sweep(
     if t.get("batch_errors"):
         err_console.print(f"warning: {t['batch_errors']} reference runs were integrated one by one because their "
                           "batch failed (see batch_error in their record.json)", markup=False, highlight=False)
+    for glob in t.get("unmatched_metrics") or []:
+        err_console.print(f"warning: metrics = {glob!r} matches no column of the table (the sweep file's metrics "
+                          "globs pick columns such as 'ref.convergence_time_s' or 'cert.*')", markup=False,
+                          highlight=False)
     err_console.print(f"wrote {res.out}/ (table.parquet, table.csv{', report.html' if res.report else ''})",
                       markup=False, highlight=False)
