@@ -57,6 +57,10 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
     events = region_events(cert) + short_run_events(scenario)
     craft = (cert or {}).get("aircraft")
     if not craft:
+        if scenario.model == "both" and cert and "error" not in cert:  # no lags: the identification failed
+            events.append(Event("preflight", "aircraft", 0.0, "warning", (), (
+                "the aircraft's loop has no certificate and no region of attraction: its identification failed "
+                "(the point-mass model's outcome says why)")))
         return events
     d = 0.0 if scenario.delay.kind == "none" else scenario.delay.max_delay_s
     # the margin of the law as flown, sampled and held, where it is computed (at 20 Hz it is 0.1 s below the

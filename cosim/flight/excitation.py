@@ -291,6 +291,10 @@ class Condition:
             "network": {"broadcast_rate_hz": rate},
             "flight": self.flight,
             "integration": {"output_rate_hz": rate},
+            # the excitation flies open loop: its drift from the reference is no formation error, so the
+            # divergence test (which needs 2.5 windows) is kept out of the run; stall, ground and the
+            # altitude floor still stop it
+            "monitors": {"divergence_window_s": float(max(duration_s, 1.0))},
         }
         return scenario_from_dict(data, "identification scenario")
 
