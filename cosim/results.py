@@ -26,6 +26,8 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from cosim.errors import InputError
+
 AXES = ("n", "e", "d")
 
 #: How a run ended (diffrax-style: a result says how it ended and what to do about it).
@@ -221,7 +223,6 @@ class RunResult:
     @classmethod
     def load(cls, directory: str | Path) -> RunResult:
         """Read a run written by :meth:`save`."""
-        from cosim.errors import InputError
         from cosim.scenario import load_scenario
 
         d = Path(directory)
@@ -240,6 +241,7 @@ class RunResult:
         outcomes = {m: Outcome.from_dict(block["outcome"]) for m, block in summary.items()
                     if isinstance(block, dict) and isinstance(block.get("outcome"), dict)}
         df = pd.read_parquet(d / "timeseries.parquet")
+        _check_table(df, scenario, d / "timeseries.parquet")
         return cls.from_pandas(df, scenario, status=status, certificate=certificate, summary=summary,
                                outcomes=outcomes, events=events)
 
@@ -277,3 +279,30 @@ def certificate_error(cert: dict[str, Any] | None) -> str | None:
         return str(cert["error"])
     region = cert.get("region") or {}
     return str(region.get("reason")) if region.get("status") == "error" else None
+
+
+#: the column prefix of each model's trajectory in the saved table
+MODEL_PREFIX = {"reference": "ref", "jsbsim": "jsb", "pointmass": "pm"}
+
+
+def _check_table(df: pd.DataFrame, scenario: Any, path: Path) -> None:
+    """Refuse a saved table that does not hold the run its scenario describes: every sample of every agent
+    (a flight that stopped early keeps its rows, NaN after the stop), and the position, velocity and command
+    columns of the reference, of JSBSim when the scenario flies it, and of every model with a column."""
+    n, samples = scenario.agents.count, scenario.integration.sample_count(scenario.duration_s)
+    if not {"t", "agent"} <= set(df.columns):
+        raise InputError("run directory", str(path), "must hold the columns t and agent (the file is damaged)")
+    agents, rows = df["agent"].nunique(), len(df)
+    if agents != n or rows != n * samples:
+        raise InputError("run directory", str(path), (
+            f"holds {rows} rows of {agents} agents; the scenario ({n} UAVs, {scenario.duration_s:g} s at "
+            f"{scenario.integration.output_rate_hz:g} Hz) needs {n * samples} rows: the file is damaged or from "
+            "another run"))
+    flies = {"reference": True, "jsbsim": scenario.model == "both", "pointmass": False}
+    models = [m for m, prefix in MODEL_PREFIX.items() if flies[m] or any(c.startswith(prefix + "_") for c in df)]
+    for model in models:
+        prefix = MODEL_PREFIX[model]
+        missing = [f"{prefix}_{name}_{ax}" for name in "qpu" for ax in AXES if f"{prefix}_{name}_{ax}" not in df]
+        if missing:
+            raise InputError("run directory", str(path), f"lacks the {model} columns {', '.join(missing)} "
+                             "(the file is damaged)")

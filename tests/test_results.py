@@ -15,8 +15,8 @@ PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
 def exact_formation_run(decay_rate=0.5, jsb_offset=None):
     """Agents whose error decays as e^{-k t} from a known start: metrics follow in closed form."""
-    sc = load_scenario(PAPER)
-    t = sc.integration.output_times(20.0)
+    sc = load_scenario(PAPER, {"duration_s": 20.0})
+    t = sc.integration.output_times(sc.duration_s)
     q0, p0, _ = sc.reference_state(t)
     e0 = np.array([[10.0, 0, 0], [0, -20.0, 0], [0, 0, 5.0]])
     decay = np.exp(-decay_rate * t)[:, None, None]
@@ -106,4 +106,22 @@ def test_save_load_round_trip(tmp_path):
 
 def test_load_rejects_a_folder_without_results(tmp_path):
     with pytest.raises(InputError, match=r"summary\.json"):
+        RunResult.load(tmp_path)
+
+
+def test_load_rejects_a_damaged_table(tmp_path):
+    """A table that lost a model's column or some rows does not hold the run its scenario describes: refused
+    (InputError, exit 2 from `cosim report`), not turned into a report that quietly lacks a fleet."""
+    import pandas as pd
+
+    _sc, res = exact_formation_run(jsb_offset=np.zeros((1, 3, 3)))
+    res.summary = metrics.summarize(res)
+    res.save(tmp_path)
+    table = pd.read_parquet(tmp_path / "timeseries.parquet")
+    RunResult.load(tmp_path)  # intact: loads
+    table.drop(columns=["jsb_q_n"]).to_parquet(tmp_path / "timeseries.parquet", index=False)
+    with pytest.raises(InputError, match="jsb_q_n"):
+        RunResult.load(tmp_path)
+    table.head(30).to_parquet(tmp_path / "timeseries.parquet", index=False)
+    with pytest.raises(InputError, match="rows"):
         RunResult.load(tmp_path)
