@@ -234,6 +234,9 @@ class RunResult:
 
         scenario = load_scenario(d / "scenario.toml")
         summary = json.loads((d / "summary.json").read_text())
+        if not (isinstance(summary, dict) and isinstance(summary.get("status"), dict)):
+            raise InputError("run directory", str(d / "summary.json"), "must hold a cosim run's summary (a JSON "
+                             "object with its status); the file is damaged or not cosim's")
         status = Status.from_dict(summary.pop("status"))
         certificate = summary.pop("certificate", None)
         events = [Event.from_dict(e) for e in summary.pop("events", [])]

@@ -125,3 +125,6 @@ def test_load_rejects_a_damaged_table(tmp_path):
     table.head(30).to_parquet(tmp_path / "timeseries.parquet", index=False)
     with pytest.raises(InputError, match="rows"):
         RunResult.load(tmp_path)
+    (tmp_path / "summary.json").write_text("[]")
+    with pytest.raises(InputError, match="summary"):
+        RunResult.load(tmp_path)
