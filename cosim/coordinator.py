@@ -79,7 +79,7 @@ import numpy as np
 from cosim.control.formation import FormationLaw
 from cosim.control.guidance import Guidance, GuidanceLimits
 from cosim.errors import FlightSetupError, InputError
-from cosim.monitors import Guard
+from cosim.monitors import STALL_PERSISTENCE_S, Guard
 from cosim.network.channel import Channel
 from cosim.network.delay import make_delay
 from cosim.network.faults import FaultTimeline
@@ -106,9 +106,6 @@ COMMAND_CHANNELS = ("cmd_bank_rad", "cmd_lift_n", "cmd_thrust_n", "demand_thrust
 #: ``stop_*``: that surface's command sits at a stop (+-1; the throttle at 0 or 1).
 FLAG_CHANNELS = ("sat_bank", "sat_load", "sat_thrust", "sat_speed", *(f"stop_{s}" for s in SURFACE_CHANNELS))
 
-#: A stall (airspeed below the stall speed at the current load factor, or alpha beyond the stall
-#: alpha) must last this long to end a run: gusts of a few FDM steps are not stalls.
-STALL_PERSISTENCE_S = 0.5
 #: Guidance speed floor and load-factor ceiling as multiples of the 1-g stall speed V_s1 (the floor
 #: keeps a 10 % speed margin; the ceiling keeps lift 10 % below CL_max: n <= (V / (1.05 V_s1))^2).
 MIN_SPEED_STALL_FACTOR = 1.1

@@ -413,6 +413,11 @@ def outcome_of(traj: Trajectory, scenario, status: Status, events: list[Event]) 
 # ----- the online guard of a flight ------------------------------------------------------------------------
 
 
+#: A stall (airspeed below the stall speed at the current load factor, or alpha beyond the stall
+#: alpha) must last this long to end a run: gusts of a few FDM steps are not stalls.
+STALL_PERSISTENCE_S = 0.5
+
+
 class Guard:
     """The stop tests of a flight, fed one recorded sample at a time (the coordinator's recording rate).
 
@@ -423,10 +428,19 @@ class Guard:
         ``(T,)`` the output grid the samples come on.
     model : str
         The model's name for the events.
+    stall_speed_mps : float, optional
+        The 1-g stall speed of a model whose flight model does not check its own envelope (the point
+        masses; JSBSim's run checks ground, floor and stall itself, :func:`cosim.coordinator._divergence`):
+        the guard then stops it at ground contact, below ``flight.min_altitude_m``, or at an airspeed below
+        that stall speed for :data:`STALL_PERSISTENCE_S`.
     """
 
-    def __init__(self, scenario, t_out: np.ndarray, model: str = "jsbsim"):
+    def __init__(self, scenario, t_out: np.ndarray, model: str = "jsbsim", stall_speed_mps: float | None = None):
         self.scenario = scenario
+        self.stall_speed = None if stall_speed_mps is None else float(stall_speed_mps)
+        rate = 1.0 / float(t_out[1] - t_out[0]) if len(t_out) > 1 else 1.0
+        self.stall_samples = max(1, round(STALL_PERSISTENCE_S * rate))
+        self.slow = np.zeros(scenario.agents.count, dtype=int)
         self.cfg = scenario.monitors
         self.model = model
         self.t = t_out
@@ -455,6 +469,10 @@ class Guard:
             return Event("altitude", self.model, t, "divergence", (i,),
                          f"{_uav(i)} at {-q[i, 2]:.0f} m, above the ceiling {self.ceiling:.0f} m",
                          figures={"altitude_m": float(-q[i, 2]), "ceiling_m": self.ceiling})
+        if self.stall_speed is not None:
+            stop = self._envelope(t, q, speed)
+            if stop is not None:
+                return stop
         if self.stop_separation and q.shape[0] > 1:
             from cosim.scenario import closest_pair
 
@@ -471,6 +489,28 @@ class Guard:
                 return Event("divergence", self.model, t, "divergence", (i,),
                              f"formation error growing without bound: {hit[1]:.1f} m (worst {_uav(i)})",
                              figures={"envelope_m": hit[1]})
+        return None
+
+    def _envelope(self, t: float, q: np.ndarray, speed: np.ndarray) -> Event | None:
+        """Ground contact, the altitude floor and a lasting stall of a model without its own checks."""
+        altitude = -q[:, 2]
+        floor = float(self.scenario.flight.min_altitude_m)
+        if np.any(altitude <= 0.0):
+            i = int(np.argmin(altitude))
+            return Event("ground", self.model, t, "safety", (i,), f"ground contact of {_uav(i)}",
+                         figures={"altitude_m": float(altitude[i])})
+        if np.any(altitude < floor):
+            i = int(np.argmin(altitude))
+            return Event("altitude_floor", self.model, t, "safety", (i,),
+                         f"{_uav(i)} at {altitude[i]:.1f} m, below flight.min_altitude_m = {floor:g} m",
+                         figures={"altitude_m": float(altitude[i])})
+        self.slow = np.where(speed < self.stall_speed, self.slow + 1, 0)
+        if np.any(self.slow >= self.stall_samples):
+            i = int(np.argmax(self.slow))
+            start = t - (self.slow[i] - 1) * (float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0)
+            return Event("stall", self.model, start, "safety", (i,),
+                         f"stall of {_uav(i)}: airspeed {speed[i]:.1f} m/s below the stall speed "
+                         f"{self.stall_speed:.1f} m/s since {start:.2f} s", figures={"airspeed_mps": float(speed[i])})
         return None
 
 

@@ -436,6 +436,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     from cosim.monitors import Guard
     from cosim.network.channel import Channel
     from cosim.network.faults import FaultTimeline
+    from cosim.outcomes import Event
 
     sc = scenario
     n = sc.agents.count
@@ -452,7 +453,9 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     bcast = _ticks(sc.network.broadcast_rate_hz, fdm, steps).tolist()
     ctrl = _ticks(sc.control.control_rate_hz, fdm, steps).tolist()
     lead = float(sc.flight.lag_compensation_s)
-    guard = Guard(sc, t_out, name)
+    # the point masses have no flight model to check ground, floor and stall: the guard does (the reference too)
+    stall = model.envelope.stall_speed_mps if (name != "reference" and model.envelope is not None) else None
+    guard = Guard(sc, t_out, name, stall_speed_mps=stall)
 
     rec = _Recording(t_out, n)
     q = np.asarray(q_init, dtype=float).copy()
@@ -485,7 +488,9 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 rec.sample(j, q, p, u, speed, a_path, flags)
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))):
                     i = int(np.nonzero(~np.isfinite(q).all(axis=1))[0][0]) if not np.isfinite(q).all() else 0
-                    status = Status("diverged", f"non-finite state of UAV {i + 1}", t, i)
+                    reason = f"non-finite state of UAV {i + 1}"
+                    status = Status("diverged", reason, t, i, event=Event("non_finite", name, t, "safety", (i,),
+                                                                           reason))
                     break
                 stop = guard.check(j, q, p, speed)
                 if stop is not None:

@@ -50,3 +50,30 @@ def test_a_run_too_short_for_the_tests_is_warned_about():
     assert event.severity == "warning" and "only an error that doubles" in event.message
     assert "neither test" in short_run_events(sc.model_copy(update={"duration_s": 20.0}))[0].message
     assert short_run_events(sc.model_copy(update={"duration_s": 120.0})) == []
+
+
+def test_the_guard_stops_point_masses_at_the_floor_the_ground_and_a_lasting_stall():
+    """Point masses have no flight model to check their envelope: the guard does, as JSBSim's run does for
+    itself (ground contact, below flight.min_altitude_m, airspeed below the stall speed for 0.5 s)."""
+    from pathlib import Path
+
+    from cosim.monitors import STALL_PERSISTENCE_S, Guard
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml", {"duration_s": 10.0})
+    t = sc.integration.output_times(sc.duration_s)
+    q0, p0, _ = sc.reference_state(t)
+    q, p = q0[0] + sc.offsets, np.tile(p0[0], (3, 1))
+    fresh = lambda: Guard(sc, t, "pointmass", stall_speed_mps=16.0)  # noqa: E731
+    assert fresh().check(0, q, p, np.full(3, 20.0)) is None  # healthy
+    low = q.copy()
+    low[1, 2] = -(sc.flight.min_altitude_m - 1.0)
+    assert fresh().check(0, low, p, np.full(3, 20.0)).kind == "altitude_floor"
+    low[1, 2] = 0.5
+    ev = fresh().check(0, low, p, np.full(3, 20.0))
+    assert ev.kind == "ground" and ev.agents == (1,) and ev.severity == "safety"
+    guard, slow = fresh(), np.array([20.0, 15.0, 20.0])
+    need = round(STALL_PERSISTENCE_S * sc.integration.output_rate_hz)
+    events = [guard.check(j, q, p, slow) for j in range(need)]
+    assert events[:-1] == [None] * (need - 1) and events[-1].kind == "stall" and events[-1].agents == (1,)
+    assert events[-1].time_s == t[0]  # when the stall began, not when it was confirmed
+    assert Guard(sc, t, "jsbsim").check(0, low, p, slow) is None  # JSBSim's run checks these itself
