@@ -171,8 +171,8 @@ def separation_events(traj: Trajectory, safety_m: float, model: str) -> list[Eve
 # ----- divergence -------------------------------------------------------------------------------------------
 
 
-def divergence_time(t: np.ndarray, error: np.ndarray, cfg, tolerance_m: float) -> tuple[float, float] | None:
-    """``(time, envelope)`` where the divergence test of the module docstring first fires, else None.
+def divergence_time(t: np.ndarray, error: np.ndarray, cfg, tolerance_m: float) -> tuple[float, float, str] | None:
+    """``(time, envelope, which test)`` where the divergence test of the module docstring first fires, else None.
 
     Parameters
     ----------
@@ -201,7 +201,10 @@ def divergence_time(t: np.ndarray, error: np.ndarray, cfg, tolerance_m: float) -
         fast = fast + 1 if both and env[k] >= cfg.divergence_growth * env[k - 1] else 0
         slow = slow + 1 if both and env[k] >= (1.0 + SLOW_GROWTH) * env[k - 1] else 0
         if (fast >= FAST_WINDOWS or slow >= cfg.divergence_windows) and env[k] > floor:
-            return float(edges[k + 1]) if k + 1 < len(edges) else float(t[-1]), env[k]
+            how = (f"x{cfg.divergence_growth:g} in each of the last {FAST_WINDOWS} windows of {w:g} s"
+                   if fast >= FAST_WINDOWS else
+                   f"+{100 * SLOW_GROWTH:g} % or more in each of the last {cfg.divergence_windows} windows of {w:g} s")
+            return float(edges[k + 1]) if k + 1 < len(edges) else float(t[-1]), env[k], how
     return None
 
 
@@ -218,8 +221,7 @@ def envelope_events(traj: Trajectory, scenario, model: str, cfg) -> list[Event]:
         agent = int(np.nanargmax(np.nan_to_num(err[k], nan=-1)))
         events.append(Event("divergence", model, hit[0], "divergence", (agent,),
                             f"formation error growing without bound: {hit[1]:.1f} m (worst {_uav(agent)}), "
-                            f"x{cfg.divergence_growth:g} in each of {cfg.divergence_windows} windows of "
-                            f"{cfg.divergence_window_s:g} s", figures={"envelope_m": hit[1]}))
+                            f"{hit[2]}", figures={"envelope_m": hit[1]}))
     if model == "reference":
         return events
     speed = traj.channels.get("airspeed_mps")
@@ -487,7 +489,7 @@ class Guard:
             if hit is not None:
                 i = int(np.argmax(e))
                 return Event("divergence", self.model, t, "divergence", (i,),
-                             f"formation error growing without bound: {hit[1]:.1f} m (worst {_uav(i)})",
+                             f"formation error growing without bound: {hit[1]:.1f} m (worst {_uav(i)}), {hit[2]}",
                              figures={"envelope_m": hit[1]})
         return None
 

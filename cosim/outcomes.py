@@ -30,8 +30,8 @@ Exit codes of ``cosim run`` (:func:`exit_code`), the most serious first:
 130   interrupted by the user (Ctrl-C)
 1     internal error (a bug in cosim or a crash of a model; the message names it)
 6     a model failed mid-run (data kept)
-5     a model diverged
-4     a safety event (loss of separation, stall, ...) or a degraded flight (saturation, oscillation)
+5     a model diverged (formation error growing, stall, ground, altitude floor, speed or altitude limit)
+4     a loss of separation or a degraded flight (saturation, oscillation)
 3     a model did not converge
 2     bad input (nothing ran)
 0     every model flown converged and no safety, divergence or degraded event was found

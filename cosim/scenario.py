@@ -630,8 +630,8 @@ class MonitorsConfig(_Section):
     divergence_growth: float = Field(default=2.0, gt=1)
     divergence_windows: int = Field(default=4, ge=2)
     divergence_factor: float = Field(default=3.0, ge=1)
-    #: Speed (m/s) and altitude (m) beyond which a flown model diverged; None: 1.5 x the fastest initial or
-    #: reference speed, and 1000 m above the highest start.
+    #: Speed (m/s) and altitude (m) beyond which a flown model diverged; None: twice the fastest initial or
+    #: reference speed (cosim.monitors.OVERSPEED_FACTOR), and 1000 m above the highest start.
     max_speed_mps: float | None = Field(default=None, gt=0)
     max_altitude_m: float | None = None
     #: The final window (s; at least a quarter of the run) over which saturation and oscillation are judged.

@@ -23,7 +23,7 @@ def test_a_doubling_error_is_caught_in_a_run_with_a_partial_last_window():
     t = grid(40.0)
     hit = divergence_time(t, 15.0 * np.exp(t / 12.0), CFG, TOL)
     assert hit is not None and hit[0] == 40.0
-    assert hit[1] == 15.0 * math.exp(40.0 / 12.0)
+    assert hit[1] == 15.0 * math.exp(40.0 / 12.0) and hit[2].startswith("x2 in each of the last 2 windows")
     fast, _slow = shortest_divergence_run_s(CFG)
     t = grid(fast - 1.0)  # the last window under half a window: not counted, nothing can fire
     assert divergence_time(t, 15.0 * np.exp(t / 12.0), CFG, TOL) is None
@@ -39,6 +39,7 @@ def test_converging_and_levelling_errors_do_not_fire():
     # maximum is the sample at 74.95 s), where 71.2 m > 3 x 15 m
     hit = divergence_time(t, 15.0 * (1.0 + t / 20.0), CFG, TOL)
     assert hit is not None and hit[0] == 75.0 and math.isclose(hit[1], 15.0 * (1.0 + 74.95 / 20.0))
+    assert hit[2].startswith("+5 % or more in each of the last 4 windows")
 
 
 def test_a_run_too_short_for_the_tests_is_warned_about():
