@@ -726,6 +726,7 @@ class Scenario(_Section):
         graph = self.topology.build(n)
         check_time_steps(self, graph.adjacency)
         check_run_memory(self, graph.adjacency)
+        check_monitor_limits(self)
         return self
 
     @model_validator(mode="after")
@@ -812,6 +813,23 @@ def fastest_mode_rad_s(adjacency: np.ndarray, alpha: float, gamma: float) -> tup
     disc = (gamma * lam) ** 2 - 4.0 * lam
     speed = 0.5 * (gamma * lam + math.sqrt(disc)) if disc > 0 else math.sqrt(lam)
     return speed, lam
+
+
+def check_monitor_limits(sc: Scenario) -> None:
+    """Refuse speed and altitude limits of the monitors that the start already breaks (``ValueError``): the
+    run would only report "diverged at 0 s"."""
+    cfg = sc.monitors
+    if cfg.max_speed_mps is None and cfg.max_altitude_m is None:
+        return
+    q, p = sc.initial_state()
+    speeds = [float(np.max(np.linalg.norm(p, axis=1))), float(np.linalg.norm(sc.reference.velocity_mps))]
+    if cfg.max_speed_mps is not None and max(speeds) >= cfg.max_speed_mps:
+        raise ValueError(f"monitors.max_speed_mps: got {cfg.max_speed_mps:g}; the start already flies at "
+                         f"{max(speeds):.4g} m/s: it must be above every initial and reference speed")
+    top = float(np.max(-q[:, 2]))
+    if cfg.max_altitude_m is not None and top >= cfg.max_altitude_m:
+        raise ValueError(f"monitors.max_altitude_m: got {cfg.max_altitude_m:g}; a UAV starts at {top:.4g} m: it "
+                         "must be above every initial altitude")
 
 
 def check_time_steps(sc: Scenario, adjacency: np.ndarray) -> None:

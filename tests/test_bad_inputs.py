@@ -188,6 +188,8 @@ SCENARIO_CASES = [
     ("network-rate-zero", REFERENCE, {"network.broadcast_rate_hz": 0.0}, "network.broadcast_rate_hz"),
     ("network-loss-one", REFERENCE, {"network.loss_probability": 1.0}, "network.loss_probability"),
     ("duration-shorter-than-two-samples", REFERENCE, {"duration_s": 0.001}, "duration_s"),
+    ("overspeed-limit-below-the-start", REFERENCE, {"monitors.max_speed_mps": 19.0}, "monitors.max_speed_mps"),
+    ("ceiling-below-the-start", REFERENCE, {"monitors.max_altitude_m": 290.0}, "monitors.max_altitude_m"),
     ("network-loss-negative", REFERENCE, {"network.loss_probability": -0.1}, "network.loss_probability"),
     ("network-loss-with-no-losses-allowed", REFERENCE, {"network.semantics": "packet", "network.loss_probability": 0.5,
                                                         "network.max_consecutive_losses": 0},
