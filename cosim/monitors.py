@@ -453,6 +453,7 @@ class Guard:
         self.slots = q0[:, None, :] + scenario.offsets[None]
         self.next_check = float(self.cfg.divergence_window_s)
         self.stop_separation = self.cfg.on_separation == "stop"
+        self.prev = None  # (sample, q, p) of the previous check, for the closest approach between samples
 
     def check(self, j: int, q: np.ndarray, p: np.ndarray, airspeed: np.ndarray | None = None) -> Event | None:
         """A stop event at sample ``j`` (state ``(n, 3)``), else None."""
@@ -476,13 +477,9 @@ class Guard:
             if stop is not None:
                 return stop
         if self.stop_separation and q.shape[0] > 1:
-            from cosim.scenario import closest_pair
-
-            i, k, dist = closest_pair(q)
-            if dist < self.scenario.flight.safety_distance_m:
-                return Event("separation", self.model, t, "safety", (i, k),
-                             f"{_uav(i)} and {_uav(k)} {dist:.2f} m apart (monitors.on_separation = 'stop')",
-                             figures={"min_distance_m": dist})
+            stop = self._separation(j, q, p)
+            if stop is not None:
+                return stop
         if t >= self.next_check:
             self.next_check += self.cfg.divergence_window_s
             hit = divergence_time(self.t[: j + 1], self.error[: j + 1], self.cfg, self.cfg.tolerance_m)
@@ -492,6 +489,23 @@ class Guard:
                              f"formation error growing without bound: {hit[1]:.1f} m (worst {_uav(i)}), {hit[2]}",
                              figures={"envelope_m": hit[1]})
         return None
+
+    def _separation(self, j: int, q: np.ndarray, p: np.ndarray) -> Event | None:
+        """A loss of separation by sample ``j``: the closest approach since the previous sample, as the
+        separation events measure it (:func:`closest_approach`), so a pass between samples stops the flight."""
+        prev, self.prev = self.prev, (j, np.array(q, dtype=float), np.array(p, dtype=float))
+        if prev is None or prev[0] != j - 1:
+            qs, ps, ts = q[None], p[None], self.t[j:j + 1]
+        else:
+            qs, ps, ts = np.stack([prev[1], q]), np.stack([prev[2], p]), self.t[j - 1:j + 1]
+        dist, pairs = closest_approach(qs, ps, ts)
+        k = int(np.argmin(dist[0]))
+        if not dist[0, k] < self.scenario.flight.safety_distance_m:
+            return None
+        a, b = int(pairs[0, k]), int(pairs[1, k])
+        return Event("separation", self.model, float(self.t[j]), "safety", (a, b),
+                     f"{_uav(a)} and {_uav(b)} {dist[0, k]:.2f} m apart (closest approach since the previous sample; "
+                     "monitors.on_separation = 'stop')", figures={"min_distance_m": float(dist[0, k])})
 
     def _envelope(self, t: float, q: np.ndarray, speed: np.ndarray) -> Event | None:
         """Ground contact, the altitude floor and a lasting stall of a model without its own checks."""

@@ -78,3 +78,23 @@ def test_the_guard_stops_point_masses_at_the_floor_the_ground_and_a_lasting_stal
     assert events[:-1] == [None] * (need - 1) and events[-1].kind == "stall" and events[-1].agents == (1,)
     assert events[-1].time_s == t[0]  # when the stall began, not when it was confirmed
     assert Guard(sc, t, "jsbsim").check(0, low, p, slow) is None  # JSBSim's run checks these itself
+
+
+def test_a_separation_stop_sees_a_pass_between_samples():
+    """With on_separation = 'stop', two UAVs that swap sides between two 1 Hz samples (34 m apart, then 17 m,
+    never closer at a sample) came within 1 m of each other: the flight stops, as the event reports."""
+    from pathlib import Path
+
+    from cosim.monitors import Guard
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml",
+                       {"duration_s": 10.0, "monitors.on_separation": "stop", "integration.output_rate_hz": 1.0})
+    t = sc.integration.output_times(sc.duration_s)
+    base = np.array([[0.0, 0.0, -300.0], [0.0, 200.0, -300.0], [0.0, 34.0, -300.0]])
+    p = np.array([[20.0, 0.0, 0.0], [20.0, 0.0, 0.0], [20.0, -51.0, 0.0]])  # UAV 3 crosses UAV 1's track
+    guard, airspeed = Guard(sc, t, "jsbsim"), np.full(3, 20.0)  # the test is about positions, not speed
+    assert guard.check(0, base, p, airspeed) is None
+    moved = base + p * 1.0  # one second later: UAV 3 is 17 m on UAV 1's other side
+    ev = guard.check(1, moved, p, airspeed)
+    assert ev is not None and ev.kind == "separation" and set(ev.agents) == {0, 2}
+    assert ev.figures["min_distance_m"] < 1.0
