@@ -261,10 +261,13 @@ def max_altitude_m(scenario, cfg) -> float:
 # ----- saturation and oscillation ---------------------------------------------------------------------------
 
 
-def final_window(t: np.ndarray, cfg) -> np.ndarray:
-    """Bool ``(T,)``: the samples of the final window (the last ``final_window_s`` or quarter of the run)."""
-    span = max(float(cfg.final_window_s), 0.25 * float(t[-1] - t[0]))
-    return t >= t[-1] - span
+def final_window(t: np.ndarray, cfg, valid: np.ndarray | None = None) -> np.ndarray:
+    """Bool ``(T,)``: the samples of the final window (the last ``final_window_s`` or quarter of the run); with
+    ``valid`` (a flight stopped early: NaN after the stop) the window ends at the last valid sample."""
+    end = float(t[valid][-1]) if valid is not None and valid.any() else float(t[-1])
+    span = max(float(cfg.final_window_s), 0.25 * (end - float(t[0])))
+    inside = (t >= end - span) & (t <= end)
+    return inside if valid is None else inside & valid
 
 
 def saturation_shares(traj: Trajectory) -> dict[str, np.ndarray]:
@@ -287,7 +290,7 @@ def saturation_shares(traj: Trajectory) -> dict[str, np.ndarray]:
 def saturation_summary(traj: Trajectory, cfg) -> tuple[dict[str, Any], list[tuple[str, int, float]]]:
     """Shares of time per flag (whole run, final window) and the flags sustained at the end."""
     valid = traj.valid()
-    fin = final_window(traj.t, cfg) & valid
+    fin = final_window(traj.t, cfg, valid)
     summary: dict[str, Any] = {}
     sustained = []
     for name, flags in saturation_shares(traj).items():
@@ -348,12 +351,13 @@ def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Even
 
 def saturation_events(traj: Trajectory, model: str, cfg) -> tuple[dict[str, Any], list[Event]]:
     summary, sustained = saturation_summary(traj, cfg)
-    fin = final_window(traj.t, cfg)
+    fin = final_window(traj.t, cfg, traj.valid())
     t0 = float(traj.t[fin][0]) if fin.any() else float(traj.t[0])
+    t1 = float(traj.t[fin][-1]) if fin.any() else float(traj.t[-1])
     events = [Event("saturation", model, t0, "degraded", (i,),
                     f"{_uav(i)} at {name.replace('sat_', '').replace('stop_', '')} "
                     f"{'stop' if name.startswith('stop_') else 'limit'} {100 * share:.0f} % of the final "
-                    f"{float(traj.t[-1]) - t0:.0f} s", float(traj.t[-1]), {"flag": name, "share_final": share})
+                    f"{t1 - t0:.0f} s flown", t1, {"flag": name, "share_final": share})
               for name, i, share in sustained]
     return summary, events
 

@@ -98,3 +98,20 @@ def test_a_separation_stop_sees_a_pass_between_samples():
     ev = guard.check(1, moved, p, airspeed)
     assert ev is not None and ev.kind == "separation" and set(ev.agents) == {0, 2}
     assert ev.figures["min_distance_m"] < 1.0
+
+
+def test_saturation_of_a_flight_stopped_early_is_judged_on_what_was_flown():
+    """A flight stopped at 45 s of 60 (NaN after): its final window ends at the stop, and the event says how
+    long that was; a UAV at its bank limit over the last 15 s flown is sustained saturation."""
+    from cosim.monitors import saturation_events
+    from cosim.results import Trajectory
+
+    t = np.arange(0.0, 60.0 + 1e-9, 0.05)
+    q = np.zeros((t.size, 2, 3))
+    q[t > 45.0] = np.nan
+    sat = np.zeros((t.size, 2))
+    sat[(t >= 30.0) & (t <= 45.0), 1] = 1.0
+    traj = Trajectory(t, q, q.copy(), q.copy(), {"sat_bank": sat})
+    _summary, (event,) = saturation_events(traj, "jsbsim", MonitorsConfig())
+    assert event.agents == (1,) and event.time_s == 25.0 and event.end_time_s == 45.0
+    assert "75 % of the final 20 s flown" in event.message
