@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -450,3 +451,18 @@ def test_identify_for_scenario_uses_the_scenario_condition(monkeypatch):
     ident_mod.identify_for_scenario(sc)
     assert seen["args"] == ("aerosonde", 25.0, 250.0)
     assert seen["kwargs"]["fdm_rate_hz"] == 100.0 and seen["kwargs"]["flight"].max_bank_deg == 30.0
+
+
+def test_a_scenario_flown_near_its_floor_is_identified_clear_of_it(monkeypatch):
+    """The floor is the formation flight's limit, not the aircraft's: a reference 15 m above it identifies
+    with the floor 30 m below (a run there used to lose its point-mass model, exit 6, hiding JSBSim's
+    verdict); a floor far below is passed on unchanged."""
+    from cosim.scenario import load_scenario
+
+    seen = {}
+    monkeypatch.setattr(ident_mod, "identify", lambda *a, **k: seen.update(a=a, k=k))
+    paper = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
+    ident_mod.identify_for_scenario(load_scenario(paper, {"flight.min_altitude_m": 285.0}))
+    assert seen["a"][2] == 300.0 and seen["k"]["flight"].min_altitude_m == 300.0 - ident_mod.FLOOR_CLEARANCE_M
+    ident_mod.identify_for_scenario(load_scenario(paper))
+    assert seen["k"]["flight"].min_altitude_m == load_scenario(paper).flight.min_altitude_m

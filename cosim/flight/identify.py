@@ -569,6 +569,10 @@ def _flight_dict(flight) -> dict[str, Any]:
     return flight.model_dump(mode="json")
 
 
+#: how far above the altitude floor an identification flies (m)
+FLOOR_CLEARANCE_M = 30.0
+
+
 def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_hz: float, flight: dict,
                   root: Path) -> None:
     from cosim.flight.aircraft import available_aircraft
@@ -580,10 +584,10 @@ def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_h
         raise InputError("speed_mps", speed_mps, "must be a finite airspeed > 0 (m/s)")
     if not (math.isfinite(fdm_rate_hz) and 20.0 <= fdm_rate_hz <= 2000.0):
         raise InputError("fdm_rate_hz", fdm_rate_hz, "must be in [20, 2000] Hz")
-    floor = flight["min_altitude_m"] + 30.0  # the excitation moves the aircraft up and down by a few metres
+    floor = flight["min_altitude_m"] + FLOOR_CLEARANCE_M  # the excitation moves the aircraft up and down a little
     if not (math.isfinite(altitude_m) and floor <= altitude_m <= 20000.0):
         raise InputError("altitude_m", altitude_m, f"must be in [{floor:g}, 20000] m "
-                         "(30 m above flight.min_altitude_m)")
+                         f"({FLOOR_CLEARANCE_M:g} m above flight.min_altitude_m)")
 
 
 def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float = 300.0, *,
@@ -746,9 +750,16 @@ def identify(aircraft: str, speed_mps: float = 20.0, altitude_m: float = 300.0, 
 
 def identify_for_scenario(scenario, cache: bool = True) -> AircraftResponse:
     """:func:`identify` at a scenario's condition: its aircraft, the reference speed |p0| and altitude -q0_z,
-    its ``[flight]`` section (limits and FDM rate)."""
+    its ``[flight]`` section (limits and FDM rate).
+
+    The scenario's altitude floor is a limit of its formation flight, not a property of the aircraft: when it
+    lies within :data:`FLOOR_CLEARANCE_M` of the reference altitude, the identification flies with the floor
+    that far below (its excitation moves the aircraft up and down by a few metres), so that a scenario flown
+    close to its floor still gets its point-mass model and the aircraft's certificate."""
     ref = scenario.reference
     speed = float(np.linalg.norm(ref.velocity_mps))
+    altitude = -float(ref.position_m[2])
     fl = scenario.flight
-    return identify(scenario.agents.aircraft, speed, -float(ref.position_m[2]), fdm_rate_hz=fl.fdm_rate_hz,
-                    flight=fl, cache=cache)
+    if fl.min_altitude_m > altitude - FLOOR_CLEARANCE_M:
+        fl = fl.model_copy(update={"min_altitude_m": max(0.0, altitude - FLOOR_CLEARANCE_M)})
+    return identify(scenario.agents.aircraft, speed, altitude, fdm_rate_hz=fl.fdm_rate_hz, flight=fl, cache=cache)
