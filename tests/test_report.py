@@ -567,3 +567,19 @@ def test_events_and_outcomes_survive_save_and_load(tmp_path):
     back = RunResult.load(tmp_path)
     assert events_table(back).rows == events_table(res).rows and len(events_table(back).rows) == 5
     assert banner_view(back) == banner_view(res)
+
+
+def test_sweep_aggregate_shows_no_spread_for_a_single_value():
+    """Over two seeds where the metric exists in one run only, the aggregate shows that value with (1/2), not
+    '± 0' as if two values agreed."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    from cosim.report.sweep import _section_aggregate
+
+    table = pd.DataFrame({"part": ["main", "main"], "label": [None, None], "seed": [1, 2],
+                          "status": ["completed", "completed"], "ref.convergence_time_s": [7.05, None]})
+    plan = SimpleNamespace(override_keys=["seed"], spec=SimpleNamespace(tolerance_m=1.0))
+    html = _section_aggregate(SimpleNamespace(table=table, plan=plan))["tables"][0]
+    assert "7.05 (1/2)" in html and "±" not in html

@@ -204,6 +204,8 @@ def _section_aggregate(result: Any) -> dict[str, Any] | None:
                 row[head] = f"– (0/{len(sub)})"
             elif len(sub) == 1:
                 row[head] = _fmt(s["mean"])
+            elif n == 1:  # one value: no spread to show
+                row[head] = f"{_fmt(s['mean'])} ({n}/{len(sub)})"
             else:
                 row[head] = (f"{_fmt(s['mean'])} ± {_fmt(s['std'], 2)} [{_fmt(s['min'])}, {_fmt(s['max'])}]"
                              f" ({n}/{len(sub)})")
