@@ -163,20 +163,20 @@ def design(problem: DesignProblem, weights: tuple[float, ...] | None = None) -> 
         raise InputError("design", loop.summary(), "the best-ranked gains are not certified with the exact "
                          "sampled-data certificate; shorten the delay or the control period")
     rate, inside, cand, ratio = best
-    notes += _edge_notes(cand, loop, weights)
+    weight = float(np.max(cand.topology.adjacency) / max(np.max(loop.topology.adjacency), 1e-12))
+    notes += _edge_notes(cand, weight, weights)
     from cosim.stability.criteria import by_name
     from cosim.stability.report import certify_loop
 
     cert = certify_loop(cand, by_name(["small_gain", "jensen"]), Options(max_delay=False)).to_dict()
-    weight = float(np.max(cand.topology.adjacency) / max(np.max(loop.topology.adjacency), 1e-12))
     return Design(cand.alpha, cand.gamma, round(weight, 6), rate, cert, bandwidth(cand),
                   None if ratio is None else [float(x) for x in ratio], inside, notes, len(ranked))
 
 
-def _edge_notes(cand: LoopDescription, loop: LoopDescription, weights: tuple[float, ...]) -> list[str]:
-    """A note when the chosen gains sit on the edge of the search grid: the certified decay rate may still
-    grow beyond it, so the design is the grid's best, not necessarily the best there is."""
-    weight = float(np.max(cand.topology.adjacency) / max(np.max(loop.topology.adjacency), 1e-12))
+def _edge_notes(cand: LoopDescription, weight: float, weights: tuple[float, ...]) -> list[str]:
+    """A note when the chosen gains (``cand``, its edge weights scaled by ``weight`` of the ``weights`` tried)
+    sit on the edge of the search grid: the certified decay rate may still grow beyond it, so the design is
+    the grid's best, not necessarily the best there is."""
     edges = [f"alpha = {cand.alpha:g} (the largest tried)" if cand.alpha == max(ALPHAS) else "",
              f"gamma = {cand.gamma:g} (the largest tried)" if cand.gamma == max(GAMMAS) else "",
              f"weight = {weight:g} (the smallest tried)" if len(weights) > 1 and math.isclose(weight, min(weights))

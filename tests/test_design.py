@@ -38,8 +38,8 @@ def test_designed_gains_are_certified_and_inside_the_exact_margin():
 
 def test_a_winner_on_the_grid_edge_is_noted_and_an_impossible_limit_refused():
     loop = held_loop(0.5)
-    edge = _edge_notes(candidate(loop, max(ALPHAS), max(GAMMAS), 0.25), loop, (1.0, 0.5, 0.25))
+    edge = _edge_notes(candidate(loop, max(ALPHAS), max(GAMMAS), 0.25), 0.25, (1.0, 0.5, 0.25))
     assert len(edge) == 1 and "alpha = 1.5" in edge[0] and "gamma = 1.6" in edge[0] and "weight = 0.25" in edge[0]
-    assert _edge_notes(candidate(loop, 0.5, 0.75, 1.0), loop, (1.0, 0.5, 0.25)) == []
+    assert _edge_notes(candidate(loop, 0.5, 0.75, 1.0), 1.0, (1.0, 0.5, 0.25)) == []
     with pytest.raises(InputError):
         design(DesignProblem(held_loop(0.5), bandwidth_rad_s=0.01))  # no gains on the grid are that slow
