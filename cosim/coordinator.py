@@ -79,7 +79,7 @@ import numpy as np
 from cosim.control.formation import FormationLaw
 from cosim.control.guidance import Guidance, GuidanceLimits
 from cosim.errors import FlightSetupError, InputError
-from cosim.monitors import STALL_PERSISTENCE_S, Guard
+from cosim.monitors import Guard, stall_samples
 from cosim.network.channel import Channel
 from cosim.network.delay import make_delay
 from cosim.network.faults import FaultTimeline
@@ -440,7 +440,7 @@ def run_fleet(setup: FlightSetup, progress: bool = False) -> tuple[Trajectory, S
     rec = _Recorder(t_out, n)
     fleet, channel = setup.fleet, setup.channel
     stall_count = np.zeros(n, dtype=int)
-    stall_limit = max(1, round(STALL_PERSISTENCE_S * sc.integration.output_rate_hz))  # in output samples
+    stall_limit = stall_samples(sc)
     stall_alpha = np.full(n, stall_alpha_rad(sc.agents.aircraft))
     vs1 = setup.stall_speed_mps
     loop = _Guide(setup, FleetThrustEnvelope(setup.thrust_envelopes))

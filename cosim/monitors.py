@@ -77,14 +77,15 @@ SLOW_GROWTH = 0.05
 #: the run's last window counts when it is at least this share of a whole one
 PARTIAL_WINDOW = 0.5
 
+#: Default overspeed limit: this many times the fastest initial or reference speed. A propeller aircraft
+#: chasing its slot at full throttle gains some tens of per cent over its cruise speed; twice it means a dive.
+OVERSPEED_FACTOR = 2.0
+
 
 def shortest_divergence_run_s(cfg) -> tuple[float, float]:
     """``(fast, slow)``: the shortest run (s) in which the fast and the slow divergence tests can fire."""
     w = float(cfg.divergence_window_s)
     return (FAST_WINDOWS + PARTIAL_WINDOW) * w, (cfg.divergence_windows + PARTIAL_WINDOW) * w
-#: Default overspeed limit: this many times the fastest initial or reference speed. A propeller aircraft
-#: chasing its slot at full throttle gains some tens of per cent over its cruise speed; twice it means a dive.
-OVERSPEED_FACTOR = 2.0
 #: Stop events (the flight ends there) and their severity.
 STOP_KINDS = ("non_finite", "ground", "altitude_floor", "stall", "divergence", "overspeed", "altitude")
 
@@ -424,6 +425,11 @@ def outcome_of(traj: Trajectory, scenario, status: Status, events: list[Event]) 
 STALL_PERSISTENCE_S = 0.5
 
 
+def stall_samples(scenario) -> int:
+    """:data:`STALL_PERSISTENCE_S` in output samples (at least one): how many a stall must last."""
+    return max(1, round(STALL_PERSISTENCE_S * scenario.integration.output_rate_hz))
+
+
 class Guard:
     """The stop tests of a flight, fed one recorded sample at a time (the coordinator's recording rate).
 
@@ -444,9 +450,8 @@ class Guard:
     def __init__(self, scenario, t_out: np.ndarray, model: str = "jsbsim", stall_speed_mps: float | None = None):
         self.scenario = scenario
         self.stall_speed = None if stall_speed_mps is None else float(stall_speed_mps)
-        rate = 1.0 / float(t_out[1] - t_out[0]) if len(t_out) > 1 else 1.0
-        self.stall_samples = max(1, round(STALL_PERSISTENCE_S * rate))
-        self.slow = np.zeros(scenario.agents.count, dtype=int)
+        self.stall_samples = stall_samples(scenario)
+        self.slow = np.zeros(scenario.agents.count, dtype=int)  # samples in a row below the stall speed
         self.cfg = scenario.monitors
         self.model = model
         self.t = t_out
@@ -527,7 +532,7 @@ class Guard:
         self.slow = np.where(speed < self.stall_speed, self.slow + 1, 0)
         if np.any(self.slow >= self.stall_samples):
             i = int(np.argmax(self.slow))
-            start = t - (self.slow[i] - 1) * (float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0)
+            start = float(self.t[max(0, int(np.searchsorted(self.t, t)) - int(self.slow[i]) + 1)])
             return Event("stall", self.model, start, "safety", (i,),
                          f"stall of {_uav(i)}: airspeed {speed[i]:.1f} m/s below the stall speed "
                          f"{self.stall_speed:.1f} m/s since {start:.2f} s", figures={"airspeed_mps": float(speed[i])})

@@ -127,7 +127,8 @@ def test_stall_is_detected_only_when_sustained():
     # stall (it sinks instead), so the detector is checked on synthetic states.
     from types import SimpleNamespace
 
-    from cosim.coordinator import STALL_PERSISTENCE_S, _divergence
+    from cosim.coordinator import _divergence
+    from cosim.monitors import STALL_PERSISTENCE_S
 
     sc = scenario()
     n, rate = 2, sc.flight.fdm_rate_hz
