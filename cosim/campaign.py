@@ -638,19 +638,19 @@ def build_table(plan: SweepPlan, records: dict[str, dict[str, Any]],
     return pd.DataFrame({c: _column([row.get(c) for row in rows]) for c in cols})
 
 
-def unmatched_metrics(plan: SweepPlan, records: dict[str, dict[str, Any]],
-                      certificates: dict[str, dict[str, Any]] | None = None) -> list[str]:
-    """The sweep file's ``metrics`` globs that match no column of any completed run (a misspelt glob would
-    otherwise drop its columns in silence); empty when no run completed (nothing to match against)."""
-    if plan.spec.metrics is None:
-        return []
-    every = SweepPlan(plan.spec.model_copy(update={"metrics": None}), plan.sweep_file, plan.runs, plan.override_keys)
-    full = build_table(every, records, certificates)
+def select_metrics(full: pd.DataFrame, plan: SweepPlan) -> tuple[pd.DataFrame, list[str]]:
+    """The sweep's table from the table of every metric (:func:`build_table` with ``metrics`` unset): the
+    sweep file's ``metrics`` globs keep their columns; also the globs that match no column of any completed
+    run (a misspelt glob would otherwise drop its columns in silence; none are named when no run completed)."""
+    globs = plan.spec.metrics
+    if globs is None:
+        return full, []
+    fixed = {"run_id", "part", "label", *plan.override_keys, "status", "reason"}
+    table = full[[c for c in full.columns if c in fixed or any(fnmatch.fnmatchcase(c, g) for g in globs)]]
     done = full[full["status"] == "completed"]
-    if done.empty:
-        return []
-    columns = [c for c in done.columns if done[c].notna().any()]
-    return [g for g in plan.spec.metrics if not any(fnmatch.fnmatchcase(c, g) for c in columns)]
+    present = [c for c in done.columns if c not in fixed and done[c].notna().any()]
+    unmatched = [] if done.empty else [g for g in globs if not any(fnmatch.fnmatchcase(c, g) for c in present)]
+    return table.reset_index(drop=True), unmatched
 
 
 @dataclass
@@ -837,9 +837,9 @@ def run_sweep(
     finally:
         executor.close()
 
-    table = build_table(plan, records, certs)
+    every = SweepPlan(plan.spec.model_copy(update={"metrics": None}), plan.sweep_file, plan.runs, plan.override_keys)
+    table, unmatched = select_metrics(build_table(every, records, certs), plan)
     _write_table(table, out_dir)
-    unmatched = unmatched_metrics(plan, records, certs)
     timing = {
         "executor": executor.name, "wall_s": time.perf_counter() - t_start, "runs": len(plan.runs),
         "computed": len(plan.runs) - skipped, "skipped": skipped,

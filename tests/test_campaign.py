@@ -422,7 +422,9 @@ def test_sweep_runs_are_judged_and_saved_like_single_runs(tmp_path):
 
 def test_a_metrics_glob_that_matches_nothing_is_reported(tmp_path):
     """A misspelt ``metrics`` glob would drop its columns in silence: the sweep names it (timing and CLI)."""
-    from cosim.campaign import run_sweep
+    import pandas as pd
+
+    from cosim.campaign import build_table, run_sweep
 
     ideal = ROOT / "scenarios" / "paper_ideal.toml"
     f = write(tmp_path / "m.toml", f'name = "m"\nbase = "{ideal}"\ncertificate = false\n'
@@ -430,3 +432,5 @@ def test_a_metrics_glob_that_matches_nothing_is_reported(tmp_path):
     res = run_sweep(f, workers=1, out=tmp_path / "out", report=False)
     assert res.timing["unmatched_metrics"] == ["nosuch.*"]
     assert any(c.startswith("ref.") for c in res.table.columns)
+    # the table is the one build_table filters row by row with the globs
+    pd.testing.assert_frame_equal(res.table, build_table(res.plan, res.records))
