@@ -42,11 +42,16 @@ last ``final_window_s`` or a quarter of the run, whichever is longer). An event 
 is set for more than ``saturation_share`` of the final window: saturation during acquisition is expected,
 saturation that persists at the end is a limit cycle or an unreachable formation.
 
-**Oscillation.** A limit cycle in an agent's bank angle or in its formation error over the final window:
-the detrended signal's peak-to-peak amplitude is above ``oscillation_bank_deg`` (bank) or above the
-tolerance (formation error), it crosses its mean at least 6 times (three periods), and the amplitude of
-the window's second half is at least 70 % of the first half's (not a decaying transient). An event
-(``degraded``) with the frequency and amplitude.
+**Oscillation.** A limit cycle in an agent's bank angle, load factor or formation error over the final
+window: the detrended signal's peak-to-peak amplitude is above ``oscillation_bank_deg`` (bank),
+``oscillation_load_g`` (load factor L / (m g0), flown by JSBSim only) or the tolerance (formation error), it
+crosses its mean at least 6 times (three periods), and the amplitude of the window's second half is at least
+70 % of the first half's (not a decaying transient). The load factor must also be periodic: at least
+``PERIODIC_SHARE`` of its detrended variance within +-20 % of its spectral peak. Turbulence moves the load
+factor by tenths of a g with a broad spectrum (measured in moderate turbulence and gusts: 0.2-0.8 g peak to
+peak, at most 0.35 of the variance near the peak), while a pitch limit cycle of the lift loop holds 0.98-0.99
+of it at one frequency (2.0-2.3 Hz, 0.5 g peak to peak, on a complete graph of 5 with gamma 3 and the
+paper's graph with gamma 3). An event (``degraded``) with the frequency and amplitude.
 
 **Stall, ground, floor, non-finite.** The JSBSim checks (:mod:`cosim.coordinator`) as events (``safety``).
 
@@ -64,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.flight.units import G0
 from cosim.outcomes import Event, Outcome
 from cosim.results import Status, Trajectory
 
@@ -325,8 +331,31 @@ def _oscillation(t: np.ndarray, x: np.ndarray, amplitude: float) -> tuple[float,
     return freq, ptp
 
 
+def _periodic_share(t: np.ndarray, y: np.ndarray) -> float:
+    """Share of the detrended ``y``'s variance within +-20 % of its spectral peak (Hann-windowed periodogram
+    on the uniform grid ``t``): near 1 for a limit cycle, small for a broadband response such as turbulence's."""
+    y = y - np.polyval(np.polyfit(t - t[0], y, 1), t - t[0])
+    power = np.abs(np.fft.rfft(y * np.hanning(y.size)))[1:] ** 2
+    freq = np.fft.rfftfreq(y.size, float(t[1] - t[0]))[1:]
+    peak = freq[np.argmax(power)]
+    total = power.sum()
+    return float(power[(freq > 0.8 * peak) & (freq < 1.2 * peak)].sum() / total) if total > 0 else 0.0
+
+
+#: A load-factor oscillation is a limit cycle only if this share of its variance is near its peak frequency.
+PERIODIC_SHARE = 0.5
+
+
+def _load_factor_oscillation(t: np.ndarray, n: np.ndarray, amplitude_g: float) -> tuple[float, float] | None:
+    hit = _oscillation(t, n, amplitude_g)
+    ok = np.isfinite(n)
+    if hit is None or _periodic_share(t[ok], n[ok]) < PERIODIC_SHARE:
+        return None
+    return hit
+
+
 def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Event]:
-    """Limit cycles of bank angle and formation error in the final window (module docstring)."""
+    """Limit cycles of bank angle, load factor and formation error in the final window (module docstring)."""
     fin = final_window(traj.t, cfg)
     t = traj.t[fin]
     events = []
@@ -339,6 +368,16 @@ def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Even
                                     f"{_uav(i)} rocks {hit[1] / 2:.1f} deg of bank at {hit[0]:.2f} Hz to the end",
                                     float(t[-1]), {"signal": "bank", "frequency_hz": hit[0],
                                                    "amplitude_deg": hit[1] / 2}))
+    lift, mass = traj.channels.get("lift_n"), traj.channels.get("mass_kg")
+    if lift is not None and mass is not None:
+        load = lift[fin] / (mass[fin] * G0)
+        for i in range(load.shape[1]):
+            hit = _load_factor_oscillation(t, load[:, i], cfg.oscillation_load_g)
+            if hit:
+                events.append(Event("oscillation", model, float(t[0]), "degraded", (i,),
+                                    f"{_uav(i)}'s load factor oscillates +-{hit[1] / 2:.2f} g at {hit[0]:.2f} Hz "
+                                    "to the end (a pitch limit cycle)", float(t[-1]),
+                                    {"signal": "load_factor", "frequency_hz": hit[0], "amplitude_g": hit[1] / 2}))
     err = _formation_error(traj, scenario)[fin]
     for i in range(err.shape[1]):
         hit = _oscillation(t, err[:, i], cfg.tolerance_m)

@@ -640,6 +640,8 @@ class MonitorsConfig(_Section):
     saturation_share: float = Field(default=0.5, gt=0, le=1)
     #: Peak-to-peak bank oscillation (deg) that counts as a limit cycle.
     oscillation_bank_deg: Pos = 10.0
+    #: Peak-to-peak load-factor oscillation (g) that counts as a pitch limit cycle (if periodic, cosim.monitors).
+    oscillation_load_g: Pos = 0.2
 
 
 class CertificateConfig(_Section):

@@ -2,6 +2,7 @@
 growth per window is known in closed form, a converging one, a plateau; and the runs too short for it."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -115,3 +116,43 @@ def test_saturation_of_a_flight_stopped_early_is_judged_on_what_was_flown():
     _summary, (event,) = saturation_events(traj, "jsbsim", MonitorsConfig())
     assert event.agents == (1,) and event.time_s == 25.0 and event.end_time_s == 45.0
     assert "75 % of the final 20 s flown" in event.message
+
+
+def _flown(t, load_g, bank_deg=None):
+    from cosim.results import Trajectory
+
+    n = load_g.shape[1]
+    q = np.zeros((t.size, n, 3))
+    q[:, :, 1] = 100.0 * np.arange(n)  # every agent in its slot: no formation-error oscillation
+    mass = np.full((t.size, n), 13.5)
+    bank = np.zeros_like(load_g) if bank_deg is None else np.deg2rad(bank_deg)
+    return Trajectory(t, q, np.zeros_like(q), np.zeros_like(q),
+                      {"lift_n": load_g * mass * 9.80665, "mass_kg": mass, "bank_rad": bank})
+
+
+def test_a_pitch_limit_cycle_is_caught_and_turbulence_is_not():
+    """A 2.2 Hz load-factor limit cycle of +-0.25 g with a little noise is an event with its frequency and
+    amplitude; a broadband response of larger amplitude (first-order filtered white noise, corner 1 rad/s,
+    the shape of a Dryden gust response) and a decaying pitch oscillation are not."""
+    from scipy.signal import lfilter
+
+    from cosim.coordinator import STATE_CHANNELS
+    from cosim.monitors import oscillation_events
+
+    assert {"lift_n", "mass_kg"} <= set(STATE_CHANNELS)  # the flown trajectory carries what the test reads
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml")
+    t = grid(60.0)
+    rng = np.random.default_rng(3)
+    noise = 0.02 * rng.standard_normal(t.size)
+    cycle = 1.0 + 0.25 * np.sin(2 * np.pi * 2.2 * t) + noise
+    a = math.exp(-1.0 * 0.05)
+    gusts = 1.0 + lfilter([1 - a], [1, -a], rng.standard_normal(t.size)) * 2.5
+    decaying = 1.0 + 0.25 * np.exp(-t / 8.0) * np.sin(2 * np.pi * 2.2 * t)
+    fin = t >= 40.0
+    assert np.ptp(gusts[fin]) > 0.6  # larger than the cycle, and no limit cycle
+    events = oscillation_events(_flown(t, np.stack([cycle, gusts, decaying], axis=1)), sc, "jsbsim", sc.monitors)
+    (event,) = events
+    assert event.agents == (0,) and event.severity == "degraded" and event.figures["signal"] == "load_factor"
+    assert abs(event.figures["frequency_hz"] - 2.2) < 0.1
+    # half the peak to peak: at least the cycle's amplitude, at most that plus the largest noise sample
+    assert 0.24 < event.figures["amplitude_g"] < 0.25 + np.abs(noise[fin]).max()
