@@ -404,11 +404,14 @@ FaultConfig = Annotated[UavLossFault | LinkDownFault | BurstLossFault | JitterFa
 #: every metric is within its tolerance of the 960 Hz value, at 240 Hz the lift loop's rise time is 30 ms
 #: off, at 120 Hz the bank overshoot is 3 points high (the 25 ms servo spans only 3 steps).
 DEFAULT_FDM_RATE_HZ = 480.0
+#: Lowest JSBSim rate (Hz) flown: the lowest rate of that study. Below it the inner loops are not validated and
+#: soon unstable: at 40 Hz the 25 ms servos and the lift loop diverge (the aircraft stalls in its identification).
+MIN_FDM_RATE_HZ = 120.0
 
 
 class FlightConfig(_Section):
     #: JSBSim rate (Hz); the inner loops (the model's JSBSim autopilot) run at this rate.
-    fdm_rate_hz: Pos = DEFAULT_FDM_RATE_HZ
+    fdm_rate_hz: float = Field(default=DEFAULT_FDM_RATE_HZ, ge=MIN_FDM_RATE_HZ)
     origin_latitude_deg: float = Field(default=47.0, ge=-89, le=89)
     origin_longitude_deg: float = Field(default=8.0, ge=-180, le=180)
     #: Stop a run below this altitude (m above sea level).

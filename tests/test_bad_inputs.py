@@ -197,6 +197,8 @@ SCENARIO_CASES = [
     ("network-rate-above-fdm", REFERENCE, {"network.broadcast_rate_hz": 500.0}, "network.broadcast_rate_hz"),
     # flight
     ("fdm-rate-zero", REFERENCE, {"flight.fdm_rate_hz": 0.0}, "flight.fdm_rate_hz"),
+    # below the rates the inner loops were validated at (at 40 Hz they diverge): refused, not flown
+    ("fdm-rate-unvalidated", BOTH, {"flight.fdm_rate_hz": 60.0}, "flight.fdm_rate_hz"),
     ("fdm-rate-too-low", BOTH, {"flight.fdm_rate_hz": 10.0, "control.control_rate_hz": 5.0,
                                 "network.broadcast_rate_hz": 5.0, "integration.output_rate_hz": 5.0},
      "flight.fdm_rate_hz"),
@@ -208,6 +210,8 @@ SCENARIO_CASES = [
     ("lag-compensation-2", REFERENCE, {"flight.lag_compensation_s": 2.0}, "flight.lag_compensation_s"),
     ("speed-limits-reversed", BOTH, {"flight.min_speed_mps": 25.0, "flight.max_speed_mps": 20.0},
      "flight.min_speed_mps"),
+    # a guidance floor below stall lets the law slow the aircraft into a stall (aerosonde: 16.2 m/s at 300 m)
+    ("speed-floor-below-stall", BOTH, {"flight.min_speed_mps": 12.0}, "flight.min_speed_mps"),
     # integration
     ("dt-zero", REFERENCE, {"integration.dt_s": 0.0}, "integration.dt_s"),
     ("dt-10-no-delay", REFERENCE, {"integration.dt_s": 10.0, "delay.kind": "none"}, "integration.dt_s"),

@@ -445,12 +445,12 @@ def test_identify_for_scenario_uses_the_scenario_condition(monkeypatch):
 
     sc = scenario_from_dict({"agents": {"count": 1, "offsets_m": [[0.0, 0.0, 0.0]]}, "topology": {"kind": "complete"},
                              "reference": {"position_m": [0.0, 0.0, -250.0], "velocity_mps": [15.0, 20.0, 0.0]},
-                             "flight": {"max_bank_deg": 30.0, "fdm_rate_hz": 100.0}})
+                             "flight": {"max_bank_deg": 30.0, "fdm_rate_hz": 240.0}})
     seen = {}
     monkeypatch.setattr(ident_mod, "identify", lambda *args, **kwargs: seen.update(args=args, kwargs=kwargs))
     ident_mod.identify_for_scenario(sc)
     assert seen["args"] == ("aerosonde", 25.0, 250.0)
-    assert seen["kwargs"]["fdm_rate_hz"] == 100.0 and seen["kwargs"]["flight"].max_bank_deg == 30.0
+    assert seen["kwargs"]["fdm_rate_hz"] == 240.0 and seen["kwargs"]["flight"].max_bank_deg == 30.0
 
 
 def test_a_scenario_flown_near_its_floor_is_identified_clear_of_it(monkeypatch):

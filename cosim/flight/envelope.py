@@ -179,7 +179,11 @@ def check_reference_envelope(scenario, root: Path | str) -> None:
         lf = level_flight(model, root, altitude)
         low, why_low = lf.min_speed_mps, f"1.1 x its stall speed {lf.stall_speed_mps:.2f} m/s"
         if fl.min_speed_mps is not None:
-            low, why_low = max(lf.stall_speed_mps, fl.min_speed_mps), "flight.min_speed_mps, above stall"
+            if fl.min_speed_mps <= lf.stall_speed_mps:  # the guidance would let the law slow it into a stall
+                raise InputError("flight.min_speed_mps", fl.min_speed_mps,
+                                 f"must exceed the 1 g stall speed {lf.stall_speed_mps:.2f} m/s of '{model}' at "
+                                 f"{altitude:.0f} m{where} (unset, the floor is 1.1 x the stall speed)")
+            low, why_low = fl.min_speed_mps, "flight.min_speed_mps"
         high, why_high = lf.top_speed_mps, "its top speed at full throttle"
         if fl.max_speed_mps is not None and fl.max_speed_mps < high:
             high, why_high = fl.max_speed_mps, "flight.max_speed_mps"

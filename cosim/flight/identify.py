@@ -110,6 +110,7 @@ from cosim.flight.excitation import (
     sine_burst,
 )
 from cosim.scenario import DEFAULT_FDM_RATE_HZ as FDM_HZ
+from cosim.scenario import MIN_FDM_RATE_HZ
 
 #: Project root holding ``aircraft/`` (the coordinator's default; not imported from it: a cached
 #: identification should not pay for importing the co-simulation).
@@ -582,8 +583,8 @@ def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_h
         raise InputError("aircraft", aircraft, f"must be a model folder under {root / 'aircraft'} (known: {known})")
     if not (math.isfinite(speed_mps) and speed_mps > 0):
         raise InputError("speed_mps", speed_mps, "must be a finite airspeed > 0 (m/s)")
-    if not (math.isfinite(fdm_rate_hz) and 20.0 <= fdm_rate_hz <= 2000.0):
-        raise InputError("fdm_rate_hz", fdm_rate_hz, "must be in [20, 2000] Hz")
+    if not (math.isfinite(fdm_rate_hz) and MIN_FDM_RATE_HZ <= fdm_rate_hz <= 2000.0):
+        raise InputError("fdm_rate_hz", fdm_rate_hz, f"must be in [{MIN_FDM_RATE_HZ:g}, 2000] Hz")
     floor = flight["min_altitude_m"] + FLOOR_CLEARANCE_M  # the excitation moves the aircraft up and down a little
     if not (math.isfinite(altitude_m) and floor <= altitude_m <= 20000.0):
         raise InputError("altitude_m", altitude_m, f"must be in [{floor:g}, 20000] m "
