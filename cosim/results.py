@@ -229,7 +229,8 @@ class RunResult:
         needed = ["timeseries.parquet", "summary.json", "scenario.toml"]
         missing = [name for name in needed if not (d / name).is_file()]
         if missing:
-            raise InputError("run directory", str(d), f"must hold a cosim run ({', '.join(missing)} missing)")
+            raise InputError("run directory", str(d), f"must hold a cosim run ({', '.join(missing)} missing)"
+                             + _missing_series_hint(d, missing))
         from cosim.outcomes import Event, Outcome
 
         scenario = load_scenario(d / "scenario.toml")
@@ -309,3 +310,15 @@ def _check_table(df: pd.DataFrame, scenario: Any, path: Path) -> None:
         if missing:
             raise InputError("run directory", str(path), f"lacks the {model} columns {', '.join(missing)} "
                              "(the file is damaged)")
+
+
+def _missing_series_hint(d: Path, missing: list[str]) -> str:
+    """Why a run folder that has its summary but not ``timeseries.parquet`` has no series, and what to do."""
+    if missing != ["timeseries.parquet"]:
+        return ""
+    if (d / "timeseries.csv").is_file():
+        return ("; cosim reads the Parquet table, which it writes beside timeseries.csv: the folder was edited or "
+                "copied in part, so run the scenario again")
+    return ("; a sweep with save = \"summary\" keeps no time series: set save = \"full\" in the sweep file, or fly "
+            "this point alone with cosim run on its scenario.toml")
+

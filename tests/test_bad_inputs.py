@@ -343,6 +343,15 @@ def test_report_of_a_folder_that_holds_no_run(refused, tmp_path):
     refused(["report", str(tmp_path)], "RUN_DIR")
 
 
+def test_report_of_a_run_without_its_series_says_why(refused, tmp_path):
+    """A sweep point saved with save = "summary", and a folder whose Parquet table is gone but not its CSV."""
+    (tmp_path / "summary.json").write_text('{"status": {"kind": "completed"}}')
+    (tmp_path / "scenario.toml").write_text(PAPER_IDEAL.read_text())
+    refused(["report", str(tmp_path)], 'save = "summary"')
+    (tmp_path / "timeseries.csv").write_text("t,agent\n")
+    refused(["report", str(tmp_path)], "beside timeseries.csv")
+
+
 SWEEP_CASES = [
     ("unknown-key", 'colour = "red"\n[grid]\nseed = [1]\n', "colour"),
     ("no-base", None, "base"),
