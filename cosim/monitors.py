@@ -11,9 +11,12 @@ Definitions (parameters in the scenario's ``[monitors]`` section, :class:`Monito
 
 **Loss of separation.** The closest approach of every pair between consecutive samples, with both UAVs
 moving straight at their sampled velocities over the interval (so a head-on pass between two samples is
-not missed), below ``flight.safety_distance_m``. One event per pair and episode, with its start, end and
-the smallest distance. Severity ``safety`` for the flown models; ``warning`` for the ideal reference
-(point masses pass through each other; the law is what a user needs to see there).
+not missed), below ``flight.safety_distance_m``. One event per pair and episode, from where the straight-line
+motion crosses into the safety distance to where it leaves it, with the smallest distance and its time; a
+flight that stopped is not extrapolated past its last sample, and the episode that stopped a flight
+(``monitors.on_separation = "stop"``) is reported once, as its stop event. Severity ``safety`` for the flown
+models; ``warning`` for the ideal reference (point masses pass through each other; the law is what a user
+needs to see there).
 
 **Divergence.** With e(t) the worst agent's formation error and E_k its maximum over the k-th window of
 ``divergence_window_s`` (W, 15 s), the run diverges at the end of window k when E_k exceeds
@@ -116,7 +119,7 @@ def _formation_error(traj: Trajectory, scenario) -> np.ndarray:
 # ----- separation -----------------------------------------------------------------------------------------------
 
 
-def closest_approach(q: np.ndarray, p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def closest_approach(q: np.ndarray, p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per sample interval and pair, the smallest distance assuming straight flight over the interval.
 
     Parameters
@@ -130,7 +133,10 @@ def closest_approach(q: np.ndarray, p: np.ndarray, t: np.ndarray) -> tuple[np.nd
     -------
     dist : ndarray
         ``(T, P)`` smallest distance of each pair (i < j, ``np.triu_indices(n, 1)`` order) over
-        [t_k, t_{k+1}] (the last row: at the last sample).
+        [t_k, t_{k+1}] (the last row: at the last sample). An interval whose end is not finite (a flight
+        stopped at t_k) is not extrapolated: its row is the distance at t_k.
+    when : ndarray
+        ``(T, P)`` the time (s) of that smallest distance.
     pairs : ndarray
         ``(2, P)`` the pairs.
     """
@@ -139,40 +145,76 @@ def closest_approach(q: np.ndarray, p: np.ndarray, t: np.ndarray) -> tuple[np.nd
     r = q[:, ju] - q[:, iu]  # (T, P, 3)
     v = p[:, ju] - p[:, iu]
     dist = np.linalg.norm(r, axis=-1)
+    when = np.broadcast_to(np.asarray(t, dtype=float)[:, None], dist.shape).copy()
     if len(t) > 1:
-        dt = np.diff(t)[:, None]
-        r0, v0 = r[:-1], v[:-1]
-        vv = np.einsum("tpk,tpk->tp", v0, v0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.clip(-np.einsum("tpk,tpk->tp", r0, v0) / vv, 0.0, dt)
-        s = np.where(vv > 0, s, 0.0)
-        mid = np.linalg.norm(r0 + s[..., None] * v0, axis=-1)
-        dist[:-1] = np.fmin(np.fmin(mid, dist[:-1]), dist[1:])
-    return dist, np.vstack([iu, ju])
+        s = _closest_offset(r[:-1], v[:-1], np.diff(t)[:, None])
+        mid = np.linalg.norm(r[:-1] + s[..., None] * v[:-1], axis=-1)
+        ends = np.isfinite(dist[1:])
+        at_end = ends & (dist[1:] < np.fmin(mid, dist[:-1]))
+        inner = ends & ~at_end & (mid < dist[:-1])
+        when[:-1] = np.where(at_end, t[1:, None], np.where(inner, t[:-1, None] + s, when[:-1]))
+        dist[:-1] = np.where(at_end, dist[1:], np.where(inner, mid, dist[:-1]))
+    return dist, when, np.vstack([iu, ju])
+
+
+def _closest_offset(r0: np.ndarray, v0: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """Time into each interval (s, in [0, dt]) of the closest approach of relative motion r0 + s v0."""
+    vv = np.einsum("...k,...k->...", v0, v0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.clip(-np.einsum("...k,...k->...", r0, v0) / vv, 0.0, dt)
+    return np.where(vv > 0, s, 0.0)
+
+
+def _crossing(r0: np.ndarray, v0: np.ndarray, dt: float, radius: float, entry: bool) -> float | None:
+    """Offset (s) in [0, dt] at which |r0 + s v0| crosses ``radius`` going in (``entry``) or out, else None."""
+    a, b, c = float(v0 @ v0), float(r0 @ v0), float(r0 @ r0) - radius * radius
+    if a <= 0.0 or b * b - a * c < 0.0:
+        return None
+    root = (-b - math.sqrt(b * b - a * c)) / a if entry else (-b + math.sqrt(b * b - a * c)) / a
+    return root if 0.0 <= root <= dt else None
 
 
 def separation_events(traj: Trajectory, safety_m: float, model: str) -> list[Event]:
-    """Loss-of-separation episodes (module docstring)."""
+    """Loss-of-separation episodes (module docstring): from the moment the pair comes within the safety
+    distance to the moment it leaves it (or the last sample flown), with the closest approach and its time."""
     if safety_m <= 0 or traj.q.shape[1] < 2:
         return []
-    dist, pairs = closest_approach(traj.q, traj.p, traj.t)
+    t = traj.t
+    dist, when, pairs = closest_approach(traj.q, traj.p, t)
     below = np.nan_to_num(dist, nan=np.inf) < safety_m  # (T, P)
     severity = "warning" if model == "reference" else "safety"
     events = []
     for k in np.nonzero(below.any(axis=0))[0]:
-        col = below[:, k]
-        edges = np.diff(np.r_[0, col.astype(int), 0])
+        i, j = (int(x) for x in pairs[:, k])
+        edges = np.diff(np.r_[0, below[:, k].astype(int), 0])
         for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0], strict=True):
-            seg = dist[s:e, k]
-            m = int(np.nanargmin(seg))
-            i, j = (int(x) for x in pairs[:, k])
-            dmin = float(seg[m])
+            m = s + int(np.nanargmin(dist[s:e, k]))
+            dmin, tmin = float(dist[m, k]), float(when[m, k])
+            start, end = _episode_bounds(traj, s, e, i, j, safety_m)
             events.append(Event(
-                "separation", model, float(traj.t[s]), severity, (i, j),
-                f"{_uav(i)} and {_uav(j)} {dmin:.2f} m apart at {traj.t[s + m]:.2f} s (safety distance {safety_m:g} m)",
-                float(traj.t[min(e, len(traj.t) - 1)]), {"min_distance_m": dmin, "min_time_s": float(traj.t[s + m]),
-                                                        "safety_distance_m": float(safety_m)}))
+                "separation", model, start, severity, (i, j),
+                f"{_uav(i)} and {_uav(j)} {dmin:.2f} m apart at {tmin:.2f} s (safety distance {safety_m:g} m)",
+                end, {"min_distance_m": dmin, "min_time_s": tmin, "safety_distance_m": float(safety_m)}))
     return sorted(events, key=lambda ev: ev.time_s)
+
+
+def _episode_bounds(traj: Trajectory, s: int, e: int, i: int, j: int, safety_m: float) -> tuple[float, float]:
+    """Start and end (s) of the episode over intervals s .. e - 1: where the straight-line motion crosses the
+    safety distance inside its first and last interval, else the samples that bound them."""
+    t = traj.t
+    r = traj.q[:, j] - traj.q[:, i]
+    v = traj.p[:, j] - traj.p[:, i]
+    start, end = float(t[s]), float(t[min(e, len(t) - 1)])
+    if s + 1 < len(t):
+        into = _crossing(r[s], v[s], float(t[s + 1] - t[s]), safety_m, entry=True)
+        start = start + into if into is not None else start
+    last = e - 1
+    if last + 1 < len(t) and np.isfinite(r[last + 1]).all():
+        out = _crossing(r[last], v[last], float(t[last + 1] - t[last]), safety_m, entry=False)
+        end = float(t[last]) + out if out is not None else end
+    else:
+        end = float(t[last])  # the flight stopped here: nothing is known after it
+    return start, end
 
 
 # ----- divergence -------------------------------------------------------------------------------------------
@@ -410,7 +452,8 @@ def judge(traj: Trajectory, scenario, model: str, status: Status,
     """Every monitor on a finished trajectory: the model's outcome, its events, and figures for the summary."""
     cfg = scenario.monitors
     events: list[Event] = [] if stop_event is None else [stop_event]
-    events += separation_events(traj, scenario.flight.safety_distance_m, model)
+    events += _without_stopped_episode(separation_events(traj, scenario.flight.safety_distance_m, model),
+                                       stop_event)
     events += [e for e in envelope_events(traj, scenario, model, cfg)
                if stop_event is None or e.kind != stop_event.kind]
     figures: dict[str, Any] = {}
@@ -420,6 +463,15 @@ def judge(traj: Trajectory, scenario, model: str, status: Status,
         events += oscillation_events(traj, scenario, model, cfg)
     events.sort(key=lambda e: e.time_s)
     return outcome_of(traj, scenario, status, events), events, figures
+
+
+def _without_stopped_episode(episodes: list[Event], stop_event: Event | None) -> list[Event]:
+    """``episodes`` less the one the stop event of ``monitors.on_separation = 'stop'`` already reports: that
+    pair's last episode begun by the stop (earlier episodes of the pair stay)."""
+    if stop_event is None or stop_event.kind != "separation":
+        return episodes
+    same = [e for e in episodes if e.agents == stop_event.agents and e.time_s <= stop_event.time_s]
+    return [e for e in episodes if not (same and e is max(same, key=lambda ev: ev.time_s))]
 
 
 def outcome_of(traj: Trajectory, scenario, status: Status, events: list[Event]) -> Outcome:
@@ -546,7 +598,7 @@ class Guard:
             qs, ps, ts = q[None], p[None], self.t[j:j + 1]
         else:
             qs, ps, ts = np.stack([prev[1], q]), np.stack([prev[2], p]), self.t[j - 1:j + 1]
-        dist, pairs = closest_approach(qs, ps, ts)
+        dist, _when, pairs = closest_approach(qs, ps, ts)
         k = int(np.argmin(dist[0]))
         if not dist[0, k] < self.scenario.flight.safety_distance_m:
             return None

@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cosim.monitors import divergence_time, shortest_divergence_run_s
 from cosim.runner import short_run_events
@@ -156,3 +157,48 @@ def test_a_pitch_limit_cycle_is_caught_and_turbulence_is_not():
     assert abs(event.figures["frequency_hz"] - 2.2) < 0.1
     # half the peak to peak: at least the cycle's amplitude, at most that plus the largest noise sample
     assert 0.24 < event.figures["amplitude_g"] < 0.25 + np.abs(noise[fin]).max()
+
+
+def _crossing_pair(t):
+    """UAV 2 crosses UAV 1's track: relative position (3, 45 - 10 t, 0) m, closest (3 m) at t = 4.5 s, within
+    10 m for |45 - 10 t| < sqrt(91), i.e. from 4.5 - sqrt(0.91) to 4.5 + sqrt(0.91) s."""
+    from cosim.results import Trajectory
+
+    q = np.zeros((t.size, 2, 3))
+    q[:, 0] = np.stack([20.0 * t, 0.0 * t, -300.0 + 0.0 * t], axis=1)
+    q[:, 1] = np.stack([20.0 * t + 3.0, 45.0 - 10.0 * t, -300.0 + 0.0 * t], axis=1)
+    p = np.zeros_like(q)
+    p[:, 0] = [20.0, 0.0, 0.0]
+    p[:, 1] = [20.0, -10.0, 0.0]
+    return Trajectory(t, q, p, np.zeros_like(q))
+
+
+def test_a_separation_episode_has_the_times_of_the_straight_line_crossing():
+    """Sampled at 1 Hz, the episode starts and ends where the pair crosses the safety distance and its closest
+    approach is at 4.5 s, between samples (not at the samples that bound them: 3, 6 and 4 s)."""
+    from cosim.monitors import separation_events
+
+    (ev,) = separation_events(_crossing_pair(np.arange(0.0, 10.0 + 1e-9, 1.0)), 10.0, "jsbsim")
+    half = math.sqrt(0.91)
+    assert ev.agents == (0, 1)
+    assert ev.time_s == pytest.approx(4.5 - half, abs=1e-9) and ev.end_time_s == pytest.approx(4.5 + half, abs=1e-9)
+    assert ev.figures["min_time_s"] == pytest.approx(4.5, abs=1e-9)
+    assert ev.figures["min_distance_m"] == pytest.approx(3.0, abs=1e-9)
+
+
+def test_a_stopped_flight_is_not_extrapolated_into_a_separation_and_a_stop_is_reported_once():
+    """Stopped at 3 s (NaN after), the pair is 15.3 m apart: the 5 m it would reach at 4 s on straight lines
+    was never flown. A flight stopped by the separation itself reports the episode once, as its stop event."""
+    from cosim.monitors import _without_stopped_episode, separation_events
+    from cosim.outcomes import Event
+
+    t = np.arange(0.0, 10.0 + 1e-9, 1.0)
+    traj = _crossing_pair(t)
+    traj.q[t > 3.0] = np.nan
+    traj.p[t > 3.0] = np.nan
+    assert separation_events(traj, 10.0, "jsbsim") == []
+    episodes = separation_events(_crossing_pair(t), 10.0, "jsbsim")
+    stop = Event("separation", "jsbsim", 5.0, "safety", (0, 1), "stopped")
+    other = Event("separation", "jsbsim", 5.0, "safety", (1, 2), "stopped")
+    assert _without_stopped_episode(episodes, stop) == []
+    assert _without_stopped_episode(episodes, other) == episodes
