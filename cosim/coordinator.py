@@ -630,17 +630,23 @@ def _divergence(sc, t, q, p, vals, states, airspeed, alpha, load, vs1, stall_alp
         why = (f"airspeed {airspeed[i]:.1f} m/s below the stall speed {v_stall[i]:.1f} m/s at n = {load[i]:.2f}"
                if airspeed[i] < v_stall[i] else (f"alpha {np.rad2deg(alpha[i]):.1f} deg beyond the stall alpha "
                                        f"{np.rad2deg(stall_alpha[i]):.1f} deg"))
-        return _stop("stall", t, i, f"stall of UAV {i + 1}: {why}",
+        # the event is timed at the stall's start, as the point masses' (cosim.monitors.Guard); the flight
+        # stops at its confirmation, STALL_PERSISTENCE_S later
+        since = round(t - (int(stall_count[i]) - 1) / sc.integration.output_rate_hz, 9)
+        return _stop("stall", t, i, f"stall of UAV {i + 1}: {why} since {since:.2f} s",
                      "fly faster (reference.velocity_mps), lower the gains, or raise flight.min_speed_mps",
-                     {"airspeed_mps": float(airspeed[i]), "alpha_rad": float(alpha[i])})
+                     {"airspeed_mps": float(airspeed[i]), "alpha_rad": float(alpha[i])}, since=since)
     return None
 
 
-def _stop(kind: str, t: float, agent: int, reason: str, advice: str, figures: dict | None = None) -> Status:
-    """A diverged :class:`Status` carrying the monitor event that stopped the flight."""
+def _stop(kind: str, t: float, agent: int, reason: str, advice: str, figures: dict | None = None,
+          since: float | None = None) -> Status:
+    """A diverged :class:`Status` at ``t`` carrying the monitor event that stopped the flight (timed ``since``
+    the condition began, if given)."""
     from cosim.outcomes import Event
 
-    event = Event(kind, "jsbsim", float(t), "safety", (agent,), reason, figures=figures or {})
+    event = Event(kind, "jsbsim", float(t if since is None else since), "safety", (agent,), reason,
+                  figures=figures or {})
     return Status("diverged", reason=reason, time_s=t, agent=agent, advice=advice, event=event)
 
 

@@ -128,11 +128,12 @@ def test_stall_is_detected_only_when_sustained():
     from types import SimpleNamespace
 
     from cosim.coordinator import _divergence
-    from cosim.monitors import STALL_PERSISTENCE_S
+    from cosim.monitors import STALL_PERSISTENCE_S, stall_samples
 
     sc = scenario()
-    n, rate = 2, sc.flight.fdm_rate_hz
-    limit = round(STALL_PERSISTENCE_S * rate)
+    n, rate = 2, sc.integration.output_rate_hz  # the checks run at every output sample
+    limit = stall_samples(sc)
+    assert limit == round(STALL_PERSISTENCE_S * rate)
     q = np.array([[0.0, 0.0, -300.0], [0.0, 30.0, -300.0]])
     p = np.array([[15.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
     vals = np.ones((n, 13))
@@ -143,8 +144,10 @@ def test_stall_is_detected_only_when_sustained():
             np.array([0.2, 0.2]), count, limit)
     for k in range(limit - 1):  # UAV 0 below its stall speed, but not yet for long enough
         assert _divergence(sc, k / rate, *args) is None
-    st = _divergence(sc, limit / rate, *args)
+    st = _divergence(sc, (limit - 1) / rate, *args)
     assert st.kind == "diverged" and st.agent == 0 and "stall" in st.reason and "15.0 m/s" in st.reason
+    # stopped at the confirmation, the event timed at the stall's start (as the point masses' guard does)
+    assert st.time_s == (limit - 1) / rate and st.event.time_s == 0.0 and "since 0.00 s" in st.reason
     # alpha beyond the stall alpha also counts; recovering resets the count
     count[:] = 0
     args2 = (q, p, vals, states, np.array([20.0, 20.0]), np.array([0.1, 0.3]), np.array([1.0, 1.0]), vs1,
