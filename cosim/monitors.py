@@ -202,15 +202,17 @@ def _episode_bounds(traj: Trajectory, s: int, e: int, i: int, j: int, safety_m: 
     """Start and end (s) of the episode over intervals s .. e - 1: where the straight-line motion crosses the
     safety distance inside its first and last interval, else the samples that bound them."""
     t = traj.t
-    r = traj.q[:, j] - traj.q[:, i]
-    v = traj.p[:, j] - traj.p[:, i]
+
+    def relative(k: int) -> tuple[np.ndarray, np.ndarray]:
+        return traj.q[k, j] - traj.q[k, i], traj.p[k, j] - traj.p[k, i]
+
     start, end = float(t[s]), float(t[min(e, len(t) - 1)])
     if s + 1 < len(t):
-        into = _crossing(r[s], v[s], float(t[s + 1] - t[s]), safety_m, entry=True)
+        into = _crossing(*relative(s), float(t[s + 1] - t[s]), safety_m, entry=True)
         start = start + into if into is not None else start
     last = e - 1
-    if last + 1 < len(t) and np.isfinite(r[last + 1]).all():
-        out = _crossing(r[last], v[last], float(t[last + 1] - t[last]), safety_m, entry=False)
+    if last + 1 < len(t) and np.isfinite(relative(last + 1)[0]).all():
+        out = _crossing(*relative(last), float(t[last + 1] - t[last]), safety_m, entry=False)
         end = float(t[last]) + out if out is not None else end
     else:
         end = float(t[last])  # the flight stopped here: nothing is known after it
@@ -351,8 +353,10 @@ def saturation_summary(traj: Trajectory, cfg) -> tuple[dict[str, Any], list[tupl
     return summary, sustained
 
 
-def _oscillation(t: np.ndarray, x: np.ndarray, amplitude: float) -> tuple[float, float] | None:
-    """(frequency Hz, peak-to-peak) of a persistent oscillation of ``x`` over the window, else None."""
+def _oscillation(t: np.ndarray, x: np.ndarray, amplitude: float, periodic_share: float = 0.0
+                 ) -> tuple[float, float] | None:
+    """(frequency Hz, peak-to-peak) of a persistent oscillation of ``x`` over the window, else None; with
+    ``periodic_share``, only if at least that share of its variance is near its peak (:func:`_periodic_share`)."""
     ok = np.isfinite(x)
     if ok.sum() < 20:
         return None
@@ -369,14 +373,15 @@ def _oscillation(t: np.ndarray, x: np.ndarray, amplitude: float) -> tuple[float,
     first, second = np.ptp(y[:half]), np.ptp(y[half:])
     if second < 0.7 * first:
         return None
+    if periodic_share > 0 and _periodic_share(t, y) < periodic_share:
+        return None
     freq = (crossings.size / 2.0) / float(t[-1] - t[0])
     return freq, ptp
 
 
 def _periodic_share(t: np.ndarray, y: np.ndarray) -> float:
-    """Share of the detrended ``y``'s variance within +-20 % of its spectral peak (Hann-windowed periodogram
+    """Share of the (detrended) ``y``'s variance within +-20 % of its spectral peak (Hann-windowed periodogram
     on the uniform grid ``t``): near 1 for a limit cycle, small for a broadband response such as turbulence's."""
-    y = y - np.polyval(np.polyfit(t - t[0], y, 1), t - t[0])
     power = np.abs(np.fft.rfft(y * np.hanning(y.size)))[1:] ** 2
     freq = np.fft.rfftfreq(y.size, float(t[1] - t[0]))[1:]
     peak = freq[np.argmax(power)]
@@ -386,14 +391,6 @@ def _periodic_share(t: np.ndarray, y: np.ndarray) -> float:
 
 #: A load-factor oscillation is a limit cycle only if this share of its variance is near its peak frequency.
 PERIODIC_SHARE = 0.5
-
-
-def _load_factor_oscillation(t: np.ndarray, n: np.ndarray, amplitude_g: float) -> tuple[float, float] | None:
-    hit = _oscillation(t, n, amplitude_g)
-    ok = np.isfinite(n)
-    if hit is None or _periodic_share(t[ok], n[ok]) < PERIODIC_SHARE:
-        return None
-    return hit
 
 
 def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Event]:
@@ -414,7 +411,7 @@ def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Even
     if lift is not None and mass is not None:
         load = lift[fin] / (mass[fin] * G0)
         for i in range(load.shape[1]):
-            hit = _load_factor_oscillation(t, load[:, i], cfg.oscillation_load_g)
+            hit = _oscillation(t, load[:, i], cfg.oscillation_load_g, PERIODIC_SHARE)
             if hit:
                 events.append(Event("oscillation", model, float(t[0]), "degraded", (i,),
                                     f"{_uav(i)}'s load factor oscillates +-{hit[1] / 2:.2f} g at {hit[0]:.2f} Hz "
@@ -471,7 +468,10 @@ def _without_stopped_episode(episodes: list[Event], stop_event: Event | None) ->
     if stop_event is None or stop_event.kind != "separation":
         return episodes
     same = [e for e in episodes if e.agents == stop_event.agents and e.time_s <= stop_event.time_s]
-    return [e for e in episodes if not (same and e is max(same, key=lambda ev: ev.time_s))]
+    if not same:
+        return episodes
+    stopped = max(same, key=lambda ev: ev.time_s)
+    return [e for e in episodes if e is not stopped]
 
 
 def outcome_of(traj: Trajectory, scenario, status: Status, events: list[Event]) -> Outcome:
@@ -573,7 +573,7 @@ class Guard:
                          f"{_uav(i)} at {-q[i, 2]:.0f} m, above the ceiling {self.ceiling:.0f} m",
                          figures={"altitude_m": float(-q[i, 2]), "ceiling_m": self.ceiling})
         if self.stall_speed is not None:
-            stop = self._envelope(t, q, speed)
+            stop = self._envelope(j, q, speed)
             if stop is not None:
                 return stop
         if self.stop_separation and q.shape[0] > 1:
@@ -607,8 +607,10 @@ class Guard:
                      f"{_uav(a)} and {_uav(b)} {dist[0, k]:.2f} m apart (closest approach since the previous sample; "
                      "monitors.on_separation = 'stop')", figures={"min_distance_m": float(dist[0, k])})
 
-    def _envelope(self, t: float, q: np.ndarray, speed: np.ndarray) -> Event | None:
-        """Ground contact, the altitude floor and a lasting stall of a model without its own checks."""
+    def _envelope(self, j: int, q: np.ndarray, speed: np.ndarray) -> Event | None:
+        """Ground contact, the altitude floor and a lasting stall of a model without its own checks, at
+        sample ``j``."""
+        t = float(self.t[j])
         altitude = -q[:, 2]
         floor = float(self.scenario.flight.min_altitude_m)
         if np.any(altitude <= 0.0):
@@ -623,7 +625,7 @@ class Guard:
         self.slow = np.where(speed < self.stall_speed, self.slow + 1, 0)
         if np.any(self.slow >= self.stall_samples):
             i = int(np.argmax(self.slow))
-            start = float(self.t[max(0, int(np.searchsorted(self.t, t)) - int(self.slow[i]) + 1)])
+            start = float(self.t[max(0, j - int(self.slow[i]) + 1)])
             return Event("stall", self.model, start, "safety", (i,),
                          f"stall of {_uav(i)}: airspeed {speed[i]:.1f} m/s below the stall speed "
                          f"{self.stall_speed:.1f} m/s since {start:.2f} s", figures={"airspeed_mps": float(speed[i])})

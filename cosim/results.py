@@ -321,4 +321,3 @@ def _missing_series_hint(d: Path, missing: list[str]) -> str:
                 "copied in part, so run the scenario again")
     return ("; a sweep with save = \"summary\" keeps no time series: set save = \"full\" in the sweep file, or fly "
             "this point alone with cosim run on its scenario.toml")
-
