@@ -54,7 +54,9 @@ crosses its mean at least 6 times (three periods), and the amplitude of the wind
 factor by tenths of a g with a broad spectrum (measured in moderate turbulence and gusts: 0.2-0.8 g peak to
 peak, at most 0.35 of the variance near the peak), while a pitch limit cycle of the lift loop holds 0.98-0.99
 of it at one frequency (2.0-2.3 Hz, 0.5 g peak to peak, on a complete graph of 5 with gamma 3 and the
-paper's graph with gamma 3). An event (``degraded``) with the frequency and amplitude.
+paper's graph with gamma 3). The same test sees the formation loop's own vertical oscillation near its delay
+margin (0.24-0.26 Hz, +-0.4 g, a star of 5 at a constant 1.4 s against a held-law margin of 1.47 s). An
+event (``degraded``) with the frequency and amplitude.
 
 **Stall, ground, floor, non-finite.** The JSBSim checks (:mod:`cosim.coordinator`) as events (``safety``).
 
@@ -415,7 +417,7 @@ def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Even
             if hit:
                 events.append(Event("oscillation", model, float(t[0]), "degraded", (i,),
                                     f"{_uav(i)}'s load factor oscillates +-{hit[1] / 2:.2f} g at {hit[0]:.2f} Hz "
-                                    "to the end (a pitch limit cycle)", float(t[-1]),
+                                    "to the end", float(t[-1]),
                                     {"signal": "load_factor", "frequency_hz": hit[0], "amplitude_g": hit[1] / 2}))
     err = _formation_error(traj, scenario)[fin]
     for i in range(err.shape[1]):
