@@ -139,6 +139,41 @@ def test_vaf_and_selection_rule():
     assert select_model({"fopdt": 0.92, "sopdt": 0.96, "sopdt_zero": 0.99}, {"sopdt": True}) == "sopdt_zero"
 
 
+def test_a_fit_at_the_damping_cap_is_kept_and_other_bounds_are_flagged():
+    """A first-order lag-lead with dead time, K e^{-theta s} (1 + T_z s) / ((1 + T_1 s)(1 + T_2 s)) with a fast
+    pole T_2 = 2 ms (the poles 470 times apart: zeta 11 > the cap 5), is what the Aerosonde's vertical axis
+    looks like. The sopdt_zero fit reaches the damping cap, moves the fast pole and the dead time, and keeps the
+    response in the band the formation loop lives in; that is not flagged as a bound. A gain beyond its bound
+    still is."""
+    k, theta, t1, t2, tz = 1.03, 0.125, 0.94, 0.002, 0.77
+    w, zeta = 1.0 / math.sqrt(t1 * t2), (t1 + t2) / (2.0 * math.sqrt(t1 * t2))
+    truth = [k, theta, w, zeta, tz]
+    plan = excitation_plan(DT)
+    u = 0.5 * plan.signal[:-1]
+    y = reference_response("sopdt_zero", truth, u, fine=20)
+    mask = np.zeros(u.size, dtype=bool)
+    mask[plan.fit] = True
+    f = lti_fit.fit("sopdt_zero", u, y, DT, mask)
+    assert f.params["damping"] == pytest.approx(lti_fit.SOPDT_ZERO.upper[3])
+    assert not f.at_bound
+    omega = np.array([0.5, 1.0, 1.5, 2.0, 3.0])
+    fitted = AxisResponse("vertical", "sopdt_zero", *(f.params[n] for n in ("gain", "dead_time_s")), None,
+                          f.params["natural_frequency_rad_s"], f.params["damping"], f.params["zero_time_s"], 1, 1)
+    a, b, c = lti_fit.SOPDT_ZERO.realise(np.array(truth))
+    exact = lti_fit.frequency_response(a, b, c, theta, omega)
+    got = fitted.frequency_response(omega)
+    np.testing.assert_allclose(np.abs(got), np.abs(exact), rtol=0.005)
+    np.testing.assert_allclose(np.angle(got / exact), 0.0, atol=np.radians(0.3))
+    # the first-order lag cannot carry the slow pole-zero pair: it misses the phase by degrees in the band
+    fo = lti_fit.fit("fopdt", u, y, DT, mask)
+    a, b, c = lti_fit.FOPDT.realise(np.array([fo.params[n] for n in lti_fit.FOPDT.params]))
+    assert np.max(np.abs(np.angle(lti_fit.frequency_response(a, b, c, fo.params["dead_time_s"], omega) / exact))) \
+        > np.radians(2.0)
+    # a bound that is not a cap: a gain of 6 fitted within gains up to 5
+    too_large = lti_fit.fit("fopdt", u, 6.0 * y, DT, mask)
+    assert too_large.params["gain"] == pytest.approx(lti_fit.FOPDT.upper[0]) and too_large.at_bound
+
+
 @pytest.mark.parametrize("kind, params", CASES)
 def test_state_space_realises_the_transfer_function(kind, params):
     names = lti_fit.MODELS[kind].params
@@ -389,6 +424,29 @@ def test_cross_track_lag_matches_the_autopilot_and_the_issue(aerosonde20):
     step = cross.predict(np.ones(240), DT)
     t90 = np.argmax(step >= 0.9 * cross.gain) * DT
     assert 0.15 <= t90 <= 0.35
+
+
+@pytest.mark.jsbsim
+@pytest.mark.parametrize("axis", AXES)
+def test_selected_model_matches_sine_bursts_in_the_formation_band(aerosonde20, axis):
+    """Sinusoids flown through the real pipeline at 0.8 and 1.6 rad/s -- the band of the formation loop's slow
+    modes, where a delay margin is decided -- against the selected model: another signal than the multisine
+    the model was fitted to. The vertical first-order lag of identification version 3 missed the phase there
+    by 3.4-4.0 deg (0.05 s of phase delay: the star of 5 of the closing note of stop 19, held-law margin 1.63 s
+    predicted, JSBSim's vertical oscillation growing at 1.4 s); the lag-lead it is now misses by 0.3 deg."""
+    model = aerosonde20.response.axes[axis]
+    cond = Condition("aerosonde", 20.0, 300.0, {}, ident_mod.FDM_HZ, PROJECT_ROOT)
+    j = exc_mod.AXIS_INDEX[axis]
+    amplitude = ident_mod.AMPLITUDE_MPS2[axis]
+    for omega in (0.8, 1.6):
+        signal, full = sine_burst(omega, cond.dt_s, full_cycles=4)
+        rec = cond.fly(axis, amplitude * signal)
+        assert not (rec.stop[full].any() or rec.saturated[full].any())
+        turn = np.exp(-1j * omega * rec.t_s[full])
+        measured = np.sum(rec.realised[full, j] * turn) / np.sum(rec.command[full, j] * turn)
+        predicted = model.frequency_response(np.array([omega]))[0]
+        assert abs(measured) == pytest.approx(abs(predicted), rel=0.03), omega
+        assert abs(np.degrees(np.angle(measured / predicted))) < 1.5, omega
 
 
 @pytest.mark.jsbsim

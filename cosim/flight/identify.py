@@ -60,8 +60,13 @@ checks the cross-track total lag, 0.15-0.25 s, and its phase delay):
   the point-mass model's RMS distance to JSBSim from 0.57 to 0.37 of the reference's on lowgain_k3_designed;
 * cross-track ``sopdt`` K 1.02, theta 0.000 s, w 8.86 rad/s, zeta 0.78 (VAF 0.9979; ``fopdt`` 0.9933 with
   theta 0.088 s, T 0.098 s);
-* vertical ``fopdt`` K 0.96, theta 0.053 s, T 0.117 s (VAF 0.994; ``sopdt`` and ``sopdt_zero`` end at their
-  damping bound, refused).
+* vertical ``sopdt_zero`` K 1.03, theta 0.133 s, w 10.56 rad/s, zeta 5 (the cap: poles at 1.07 and 104 rad/s),
+  T_z 0.77 s -- a first-order lag-lead with dead time (validation VAF 0.9968; ``fopdt`` K 0.96, theta 0.053 s,
+  T 0.117 s: 0.9939, twice the unexplained variance). Until version 4 a fit at the damping cap was refused as
+  a bound and the ``fopdt`` kept; sine bursts flown through the pipeline at 0.8-2.2 rad/s show 0.18-0.26 s of
+  phase delay, which the lag-lead follows within 0.005 s and the ``fopdt`` (0.17 s) does not. On a star of
+  5 (alpha 0.6, gamma 0.8) the held law's vertical margin falls from 1.63 to 1.38 s, and at a constant 1.4 s
+  JSBSim's vertical oscillation grows, as the new margin says.
 
 On the 120 Hz FDM with the Python autopilot the cross-track fit was ``sopdt`` (theta 0.030 s, w 9.6 rad/s,
 zeta 0.65).
@@ -116,15 +121,16 @@ from cosim.scenario import MIN_FDM_RATE_HZ
 #: identification should not pay for importing the co-simulation).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: Bump when the method changes (signals, fit, selection, envelope): cached results are then recomputed.
-IDENTIFY_VERSION = 3  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below
+IDENTIFY_VERSION = 4  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
+#: 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps)
 
 #: Nominal excitation amplitudes (m/s^2) and their cap as a fraction of the smaller side of the box.
 AMPLITUDE_MPS2 = {"along": 0.3, "cross": 0.5, "vertical": 0.5}
 AMPLITUDE_BOX_FRACTION = 0.4
 MAX_ATTEMPTS = 3
 SELECTION_RULE = ("start from fopdt; move to the next model (sopdt, then sopdt_zero) when its fit is not at a "
-                  "parameter bound and its validation data keep at most 3/4 of the current choice's unexplained "
-                  "variance")
+                  "parameter bound (the damping's cap excepted) and its validation data keep at most 3/4 of the "
+                  "current choice's unexplained variance")
 #: Bandwidth test: amplitude as a fraction of the smaller side of the box, frequency range, resolution.
 BANDWIDTH_BOX_FRACTION = 0.5
 BANDWIDTH_START_RAD_S, BANDWIDTH_MIN_RAD_S, BANDWIDTH_MAX_RAD_S = 2.0, 0.5, 32.0

@@ -71,6 +71,9 @@ class ModelKind:
     realise:
         ``realise(params) -> (A, B, C)`` with shapes ``(n, n)``, ``(n, 1)``, ``(1, n)``; the dead time is
         not part of the realisation.
+    caps:
+        Parameters whose upper bound caps stiffness rather than marking the edge of what the data can tell: a
+        fit that reaches it is still the model fitted (and validated), so it is not flagged ``at_bound``.
     """
 
     name: str
@@ -79,6 +82,7 @@ class ModelKind:
     upper: tuple[float, ...]
     starts: tuple[tuple[float, ...], ...]
     realise: Callable[[np.ndarray], Realisation]
+    caps: tuple[str, ...] = ()
 
 
 def _fopdt(p: np.ndarray) -> Realisation:
@@ -102,19 +106,24 @@ def _sopdt_zero(p: np.ndarray) -> Realisation:
 #: loops of a small UAV answer in 0.1-0.5 s); natural frequencies 0.5-100 rad/s and damping 0.05-5, so
 #: that two real poles are at most about a factor 100 apart and none is faster than about 1000 rad/s:
 #: faster poles cannot be told from dead time in 120 Hz data (Nyquist 377 rad/s), and would make the
-#: realisation needlessly stiff for whoever integrates it. A damping at its upper bound means the
-#: second-order model has collapsed towards a first-order lag.
+#: realisation needlessly stiff for whoever integrates it. The damping's upper bound is such a cap (``caps``):
+#: at zeta = 5 the poles are real, 98 times apart, and the faster one trades with the dead time, so a fit
+#: that reaches it is a well-defined model whose validation VAF says how good it is. It is how the data ask
+#: for a first-order lag (``sopdt``; the selection then keeps the simpler ``fopdt`` unless the validation
+#: gains clearly) or a first-order lag-lead with dead time (``sopdt_zero``: the Aerosonde's vertical axis,
+#: whose slow pole near 1 rad/s and zero at 1.3 rad/s carry 0.05 s of phase delay in the formation band that
+#: a first-order lag misses; :mod:`cosim.flight.identify`). Every other bound reached is flagged ``at_bound``.
 FOPDT = ModelKind("fopdt", ("gain", "dead_time_s", "time_constant_s"), (0.2, 0.0, 0.002), (5.0, 1.0, 3.0),
                   ((1.0, 0.02, 0.05), (1.0, 0.1, 0.1), (1.0, 0.2, 0.3)), _fopdt)
 SOPDT = ModelKind("sopdt", ("gain", "dead_time_s", "natural_frequency_rad_s", "damping"),
                   (0.2, 0.0, 0.5, 0.05), (5.0, 1.0, 100.0, 5.0),
                   ((1.0, 0.0, 10.0, 0.7), (1.0, 0.1, 10.0, 0.7), (1.0, 0.05, 20.0, 1.0), (1.0, 0.05, 4.0, 0.5)),
-                  _sopdt)
+                  _sopdt, caps=("damping",))
 #: The zero's time constant T_z in [-2, 5] s (negative: a non-minimum-phase zero).
 SOPDT_ZERO = ModelKind("sopdt_zero", ("gain", "dead_time_s", "natural_frequency_rad_s", "damping", "zero_time_s"),
                        (0.2, 0.0, 0.5, 0.05, -2.0), (5.0, 1.0, 100.0, 5.0, 5.0),
                        ((1.0, 0.05, 10.0, 0.7, 0.0), (1.0, 0.05, 3.0, 1.0, 0.5), (1.0, 0.1, 2.0, 0.5, 0.3),
-                        (1.0, 0.08, 3.0, 2.0, 1.0)), _sopdt_zero)
+                        (1.0, 0.08, 3.0, 2.0, 1.0)), _sopdt_zero, caps=("damping",))
 #: The families in order of complexity (the selection in :mod:`cosim.flight.identify` relies on it).
 MODELS: dict[str, ModelKind] = {m.name: m for m in (FOPDT, SOPDT, SOPDT_ZERO)}
 
@@ -344,8 +353,9 @@ def fit(kind: ModelKind | str, u: np.ndarray, y: np.ndarray, dt_s: float, mask: 
         if best is None or res.cost < best.cost:
             best = res
     p = best.x
-    span = upper - lower
-    at_bound = bool(np.any(np.minimum(p - lower, upper - p)[2:] < 1e-6 * span[2:]))
+    tol = 1e-6 * (upper - lower)
+    capped = np.array([name in kind.caps for name in kind.params])
+    at_bound = bool(np.any(((p - lower < tol) | ((upper - p < tol) & ~capped))[2:]))
     params = {name: float(v) for name, v in zip(kind.params, p, strict=True)}
     return Fit(kind.name, params, vaf(y_fit, y_fit + residual(p)), at_bound)
 
