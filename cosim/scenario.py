@@ -411,7 +411,7 @@ MIN_FDM_RATE_HZ = 120.0
 
 class FlightConfig(_Section):
     #: JSBSim rate (Hz); the inner loops (the model's JSBSim autopilot) run at this rate.
-    fdm_rate_hz: float = Field(default=DEFAULT_FDM_RATE_HZ, ge=MIN_FDM_RATE_HZ)
+    fdm_rate_hz: float = DEFAULT_FDM_RATE_HZ
     origin_latitude_deg: float = Field(default=47.0, ge=-89, le=89)
     origin_longitude_deg: float = Field(default=8.0, ge=-180, le=180)
     #: Stop a run below this altitude (m above sea level).
@@ -433,6 +433,15 @@ class FlightConfig(_Section):
     #: (cosim/flight/shards.py); 1: every aircraft in this process. Unset: one per core for fleets of at least
     #: cosim.flight.shards.SHARD_MIN_FLEET aircraft (measured), else 1. Results are bit-identical either way.
     workers: int | None = Field(default=None, ge=1, le=256)
+
+    @field_validator("fdm_rate_hz")
+    @classmethod
+    def _validated_rate(cls, v: float) -> float:
+        if not v >= MIN_FDM_RATE_HZ:  # also refuses NaN
+            raise ValueError(f"must be at least {MIN_FDM_RATE_HZ:g} Hz, the lowest rate at which the inner loops are "
+                             "validated (benchmarks/fdm_rate_study.py); at 40 Hz the 25 ms servos and the lift loop "
+                             f"diverge (the default is {DEFAULT_FDM_RATE_HZ:g} Hz)")
+        return v
 
 
 # ----- the air and the sensors (cosim.flight.environment, cosim.flight.sensors) ------------------------------
