@@ -43,7 +43,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.linalg
 
-from cosim.control.guidance import G0, clip_level_box, flight_angles, path_axes
+from cosim.control.guidance import clip_level_box, flight_angles, path_axes
+from cosim.flight.units import G0
 from cosim.results import Status, Trajectory
 
 AXES = ("along", "cross", "vertical")

@@ -72,9 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cosim.errors import InputError
-
-#: Standard gravity (m/s^2), the value JSBSim's standard atmosphere uses at sea level.
-G0 = 9.80665
+from cosim.flight.units import G0
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ import numpy as np
 
 from cosim.errors import InputError
 from cosim.flight.aircraft import AircraftState, TrimPoint
-from cosim.flight.units import FT
+from cosim.flight.units import FT, G0
 
 
 @dataclass(frozen=True)
@@ -179,7 +179,7 @@ class Autopilot:
         s = _clip((self._q_ref / qbar) ** 0.5, 0.3, 3.0)
 
         # yaw rate of a coordinated turn at the current bank
-        r_turn = 9.80665 * math.sin(bank_rad) * math.cos(pitch_rad) / v
+        r_turn = G0 * math.sin(bank_rad) * math.cos(pitch_rad) / v
 
         # bank -> aileron
         e_mu = _clip(bank_cmd_rad, -p.max_bank_rad, p.max_bank_rad) - bank_rad

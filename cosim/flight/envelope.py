@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import FlightSetupError, InputError
+from cosim.flight.units import G0
 
 #: Resolution of the top-speed bisection (m/s).
 TOP_SPEED_TOLERANCE_MPS = 0.05
 #: Altitude bin (m) of the cache: the stall speed changes by 0.15 % over 25 m.
 ALTITUDE_STEP_M = 25.0
-#: Standard gravity (m/s^2).
-G0 = 9.80665
 
 
 @dataclass(frozen=True)
