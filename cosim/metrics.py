@@ -92,20 +92,27 @@ def _along_track(qbar: np.ndarray, p0: np.ndarray) -> np.ndarray:
     return qbar @ (p0 / speed)
 
 
-def deviation(jsb: Trajectory, ref: Trajectory) -> dict[str, Any]:
-    """Worst and RMS distance between the JSBSim and the reference positions."""
+def deviation(jsb: Trajectory, ref: Trajectory, compared: np.ndarray | None = None) -> dict[str, Any]:
+    """Worst and RMS distance between the JSBSim and the reference positions, over the samples where both are
+    finite (a model stopped by a monitor has none after its stop) and, if given, ``compared`` ``(T,)`` bool.
+    ``window_s`` is the first and last time compared: two deviations are comparable only over one window."""
     dist = np.linalg.norm(jsb.q - ref.q, axis=-1)  # (T, n)
     valid = np.isfinite(dist).all(axis=1)
+    if compared is not None:
+        valid &= compared
     if not valid.any():
-        return {"max_m": None, "rms_m": None, "max_time_s": None, "max_agent": None, "per_agent_max_m": None}
+        return {"max_m": None, "rms_m": None, "max_time_s": None, "max_agent": None, "per_agent_max_m": None,
+                "window_s": None}
     d = dist[valid]
     k, i = np.unravel_index(np.argmax(d), d.shape)
+    t = jsb.t[valid]
     return {
         "max_m": float(d[k, i]),
         "rms_m": float(np.sqrt(np.mean(d**2))),
-        "max_time_s": float(jsb.t[valid][k]),
+        "max_time_s": float(t[k]),
         "max_agent": int(i),
         "per_agent_max_m": d.max(axis=0).tolist(),
+        "window_s": [float(t[0]), float(t[-1])],
     }
 
 
@@ -142,17 +149,23 @@ def summarize(result: RunResult, tolerance_m: float = 1.0, dwell_s: float = 0.0)
 def gap_decomposition(result: RunResult) -> dict[str, Any]:
     """Where the ideal reference and JSBSim part: RMS distances (m) along the chain ideal -> point mass with the
     envelope only -> point mass with envelope and lag -> JSBSim. The first link is what the envelope explains,
-    the second what the lag explains, the last the rest (everything the point-mass model leaves out)."""
+    the second what the lag explains, the last the rest (everything the point-mass model leaves out).
+
+    Every link is measured over one window, the samples where every model of the chain is finite (``window_s``):
+    a model that a monitor stopped early would otherwise be compared over a shorter flight than the others."""
     env = result.extra_trajectories.get("pointmass_envelope")
     chain = [("ideal", result.reference), ("envelope", env), ("lag", result.pointmass), ("jsbsim", result.jsbsim)]
-    out: dict[str, Any] = {"ideal_to_jsbsim_rms_m": deviation(result.jsbsim, result.reference)["rms_m"]}
+    flown = [traj for _, traj in chain if traj is not None]
+    common = np.logical_and.reduce([np.isfinite(traj.q).all(axis=(1, 2)) for traj in flown])
+    whole = deviation(result.jsbsim, result.reference, common)
+    out: dict[str, Any] = {"ideal_to_jsbsim_rms_m": whole["rms_m"], "window_s": whole["window_s"]}
     names = {"envelope": "envelope_explains_rms_m", "lag": "lag_explains_rms_m", "jsbsim": "rest_rms_m"}
     prev = result.reference
     for name, traj in chain[1:]:
         if traj is None:
             out[names[name]] = None
             continue
-        out[names[name]] = deviation(traj, prev)["rms_m"]
+        out[names[name]] = deviation(traj, prev, common)["rms_m"]
         prev = traj
     return out
 

@@ -53,6 +53,39 @@ def test_deviation_reports_worst_agent_and_time():
     assert dev["rms_m"] == pytest.approx(3.0 / np.sqrt(3))
 
 
+def test_every_link_of_the_gap_is_measured_over_the_window_all_models_flew():
+    """A point-mass run stopped by a monitor at 5 s (NaN after it) against a JSBSim run flown to 20 s: each
+    deviation says which window it covers, and the gap's links (ideal -> envelope -> lag -> JSBSim) are all
+    measured over 0-5 s, so that they describe one flight. The RMS over a window follows from the construction:
+    JSBSim is 4 m north of the reference until 5 s and 10 m after."""
+    from dataclasses import replace
+
+    _, res = exact_formation_run(jsb_offset=np.zeros((1, 3, 3)))
+    ref, t = res.reference, res.reference.t
+    stopped = t > 5.0
+    res.jsbsim.q[:, :, 0] += np.where(stopped, 10.0, 4.0)[:, None]
+
+    def shifted(metres: float, stop: bool) -> Trajectory:
+        q = ref.q + np.array([metres, 0.0, 0.0])
+        if stop:
+            q = np.where(stopped[:, None, None], np.nan, q)
+        return Trajectory(t, q, ref.p.copy(), np.zeros_like(q))
+
+    res = replace(res, pointmass=shifted(3.0, stop=True),
+                  extra_trajectories={"pointmass_envelope": shifted(1.0, stop=False)})
+    whole = metrics.deviation(res.jsbsim, res.reference)
+    share = np.mean(stopped)
+    assert whole["window_s"] == [0.0, pytest.approx(t[-1])]
+    assert whole["rms_m"] == pytest.approx(np.sqrt(16.0 * (1 - share) + 100.0 * share))
+    assert metrics.deviation(res.jsbsim, res.pointmass)["window_s"] == [0.0, pytest.approx(5.0)]
+    gap = metrics.gap_decomposition(res)
+    assert gap["window_s"] == [0.0, pytest.approx(5.0)]
+    assert gap["ideal_to_jsbsim_rms_m"] == pytest.approx(4.0)
+    assert gap["envelope_explains_rms_m"] == pytest.approx(1.0)
+    assert gap["lag_explains_rms_m"] == pytest.approx(2.0)
+    assert gap["rest_rms_m"] == pytest.approx(1.0)
+
+
 def test_settling_time_treats_nan_as_not_settled():
     t = np.arange(5.0)
     assert metrics.settling_time(t, np.array([5, 0.5, 0.4, np.nan, 0.1]), 1.0) == 4.0

@@ -76,6 +76,7 @@ DEVIATION_LABELS = {
     "max_time_s": "time of the largest deviation (s)",
     "max_agent": "UAV with the largest deviation",
     "per_agent_max_m": "largest deviation per UAV (m)",
+    "window_s": "compared from - to (s)",
 }
 
 
@@ -369,6 +370,8 @@ def _deviation_rows(dev: dict[str, Any]) -> list[list[str]]:
     for k, v in dev.items():
         if k == "max_agent" and v is not None:
             text = f"UAV {int(v) + 1}"
+        elif k == "window_s" and v is not None:
+            text = f"{fmt(v[0])} - {fmt(v[1])}"
         elif isinstance(v, list):
             text = fmt_per_agent(v)
         else:
@@ -386,6 +389,8 @@ def gap_table(gap: dict[str, Any] | None) -> Table | None:
              fmt(gap.get("envelope_explains_rms_m"))],
             ["-> point mass with envelope and lag: what the lag explains", fmt(gap.get("lag_explains_rms_m"))],
             ["-> JSBSim: the rest (what the point-mass model leaves out)", fmt(gap.get("rest_rms_m"))]]
+    if gap.get("window_s"):  # every link over the samples all four models flew
+        rows.append(["compared from - to (s)", f"{fmt(gap['window_s'][0])} - {fmt(gap['window_s'][1])}"])
     return Table(["RMS distance between successive models (m)", ""], rows,
                  "The gap between the ideal model and the aircraft, step by step")
 
