@@ -157,18 +157,18 @@ def test_a_fit_at_the_damping_cap_is_kept_and_other_bounds_are_flagged():
     assert f.params["damping"] == pytest.approx(lti_fit.SOPDT_ZERO.upper[3])
     assert not f.at_bound
     omega = np.array([0.5, 1.0, 1.5, 2.0, 3.0])
-    fitted = AxisResponse("vertical", "sopdt_zero", *(f.params[n] for n in ("gain", "dead_time_s")), None,
-                          f.params["natural_frequency_rad_s"], f.params["damping"], f.params["zero_time_s"], 1, 1)
-    a, b, c = lti_fit.SOPDT_ZERO.realise(np.array(truth))
-    exact = lti_fit.frequency_response(a, b, c, theta, omega)
-    got = fitted.frequency_response(omega)
+
+    def response(kind: str, params: dict[str, float]) -> np.ndarray:
+        a, b, c = lti_fit.MODELS[kind].realise(np.array([params[n] for n in lti_fit.MODELS[kind].params]))
+        return lti_fit.frequency_response(a, b, c, params["dead_time_s"], omega)
+
+    exact = response("sopdt_zero", dict(zip(lti_fit.SOPDT_ZERO.params, truth, strict=True)))
+    got = response("sopdt_zero", f.params)
     np.testing.assert_allclose(np.abs(got), np.abs(exact), rtol=0.005)
     np.testing.assert_allclose(np.angle(got / exact), 0.0, atol=np.radians(0.3))
     # the first-order lag cannot carry the slow pole-zero pair: it misses the phase by degrees in the band
     fo = lti_fit.fit("fopdt", u, y, DT, mask)
-    a, b, c = lti_fit.FOPDT.realise(np.array([fo.params[n] for n in lti_fit.FOPDT.params]))
-    assert np.max(np.abs(np.angle(lti_fit.frequency_response(a, b, c, fo.params["dead_time_s"], omega) / exact))) \
-        > np.radians(2.0)
+    assert np.max(np.abs(np.angle(response("fopdt", fo.params) / exact))) > np.radians(2.0)
     # a bound that is not a cap: a gain of 6 fitted within gains up to 5
     too_large = lti_fit.fit("fopdt", u, 6.0 * y, DT, mask)
     assert too_large.params["gain"] == pytest.approx(lti_fit.FOPDT.upper[0]) and too_large.at_bound

@@ -122,7 +122,7 @@ from cosim.scenario import MIN_FDM_RATE_HZ
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: Bump when the method changes (signals, fit, selection, envelope): cached results are then recomputed.
 IDENTIFY_VERSION = 4  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
-#: 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps)
+# 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps)
 
 #: Nominal excitation amplitudes (m/s^2) and their cap as a fraction of the smaller side of the box.
 AMPLITUDE_MPS2 = {"along": 0.3, "cross": 0.5, "vertical": 0.5}

@@ -371,13 +371,18 @@ def _deviation_rows(dev: dict[str, Any]) -> list[list[str]]:
         if k == "max_agent" and v is not None:
             text = f"UAV {int(v) + 1}"
         elif k == "window_s" and v is not None:
-            text = f"{fmt(v[0])} - {fmt(v[1])}"
+            text = _span(v)
         elif isinstance(v, list):
             text = fmt_per_agent(v)
         else:
             text = fmt(v)
         rows.append([DEVIATION_LABELS.get(k, k), text])
     return rows
+
+
+def _span(window: list[float]) -> str:
+    """A compared window ``[start, end]`` (s) as text."""
+    return f"{fmt(window[0])} - {fmt(window[1])}"
 
 
 def gap_table(gap: dict[str, Any] | None) -> Table | None:
@@ -390,7 +395,7 @@ def gap_table(gap: dict[str, Any] | None) -> Table | None:
             ["-> point mass with envelope and lag: what the lag explains", fmt(gap.get("lag_explains_rms_m"))],
             ["-> JSBSim: the rest (what the point-mass model leaves out)", fmt(gap.get("rest_rms_m"))]]
     if gap.get("window_s"):  # every link over the samples all four models flew
-        rows.append(["compared from - to (s)", f"{fmt(gap['window_s'][0])} - {fmt(gap['window_s'][1])}"])
+        rows.append(["compared from - to (s)", _span(gap["window_s"])])
     return Table(["RMS distance between successive models (m)", ""], rows,
                  "The gap between the ideal model and the aircraft, step by step")
 
