@@ -98,7 +98,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from cosim.errors import InputError
 from cosim.reference import simulate_scenarios
-from cosim.scenario import Scenario, apply_overrides, format_validation_error, read_toml, scenario_from_dict
+from cosim.scenario import (
+    Scenario,
+    apply_overrides,
+    format_validation_error,
+    plain_name,
+    read_toml,
+    scenario_from_dict,
+)
 
 #: Keys of a case that are not scenario keys.
 RESERVED_CASE_KEYS = ("label",)
@@ -112,7 +119,7 @@ RunFn = Callable[[Scenario], Any]
 
 # ----- the sweep file ------------------------------------------------------------------------------
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class SweepPart(_Model):
@@ -158,9 +165,7 @@ class SweepSpec(_Model):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, v: str) -> str:
-        if "/" in v or v in (".", ".."):
-            raise ValueError(f"name: got {v!r}; must be a plain folder name")
-        return v
+        return plain_name(v)
 
     def all_parts(self) -> list[SweepPart]:
         """The parts to run: ``parts`` plus, when the top level has a grid or cases, a ``main`` part."""
@@ -555,9 +560,16 @@ class _DaskExecutor:
         self.client.close()
 
 
+#: Most local worker processes (each holds a JSBSim fleet, ~100 MB): beyond a machine's cores they only queue;
+#: a larger sweep wants a Dask cluster.
+MAX_LOCAL_WORKERS = 256
+
+
 def _make_executor(workers: int | None, dask_address: str | None, run_fn: RunFn | None = None):
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InputError("--workers", workers, "needs at least 1 worker (an integer; default: the CPU count)")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or not 1 <= workers <= MAX_LOCAL_WORKERS):
+        raise InputError("--workers", workers, f"must be an integer in [1, {MAX_LOCAL_WORKERS}] local processes "
+                         "(default: the CPU count; a cluster: --dask)")
     if dask_address is not None:
         return _DaskExecutor(dask_address)
     workers = workers if workers is not None else os.cpu_count() or 1

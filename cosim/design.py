@@ -226,4 +226,5 @@ def write_designed_scenario(scenario, result: Design, path) -> None:
     data["topology"] = {**data["topology"], "weight": data["topology"].get("weight", 1.0) * result.weight}
     data["name"] = f"{scenario.name}_designed"
     designed = scenario_from_dict(data, str(path))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(dump_scenario_toml(designed))

@@ -23,6 +23,7 @@ Nothing is created here: the folder is made when the results are saved, so bad i
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import tempfile
@@ -42,9 +43,17 @@ SWEEP_DIRS = {"runs": re.compile(r"^([0-9a-f]{12}|\..*\.tmp)$"),
               "certificates": re.compile(r"^([0-9a-f]{16}\.json|\..*\.tmp)$")}
 
 
+#: Longest name of one file or folder (bytes): NAME_MAX of Linux's and macOS's file systems.
+MAX_NAME_BYTES = 255
+
+
 def check_writable(path: Path, option: str = "--out") -> Path:
     """Raise :class:`InputError` on ``option`` unless ``path`` is, or can be created as, a writable folder."""
     path = Path(path)
+    too_long = [part for part in path.parts if len(os.fsencode(part)) > MAX_NAME_BYTES]
+    if too_long:
+        raise InputError(option, str(path), f"has a name of {len(os.fsencode(too_long[0]))} bytes; a file system "
+                         f"allows at most {MAX_NAME_BYTES} bytes a name")
     if path.exists() and not path.is_dir():
         raise InputError(option, str(path), "must be a folder (or a new name); it is a file")
     ancestor = path
@@ -58,6 +67,18 @@ def check_writable(path: Path, option: str = "--out") -> Path:
     except OSError as exc:
         raise InputError(option, str(path), f"must be writable: cannot create files in {ancestor} "
                          f"({exc.strerror or exc})") from None
+    return path
+
+
+def check_writable_file(path: Path, option: str) -> Path:
+    """Raise :class:`InputError` on ``option`` unless ``path`` names a file that can be written: not a folder,
+    not empty, in a folder that exists or can be created (checked before the work that produces it)."""
+    path = Path(path)
+    if not str(path) or path.name in ("", ".", ".."):
+        raise InputError(option, str(path), "must name a file, e.g. designed.toml")
+    if path.is_dir():
+        raise InputError(option, str(path), "must name a file; it is a folder")
+    check_writable(path.parent, option)
     return path
 
 

@@ -34,11 +34,27 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from cosim import limits as lim
 from cosim.errors import InputError
 from cosim.network import topology as topo
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Pos = Annotated[float, Field(gt=0)]
+# Bounded quantities (cosim.limits): far beyond any formation, well inside what the arithmetic survives.
+Gain = Annotated[float, Field(ge=lim.GAIN_MIN, le=lim.GAIN_MAX)]
+Hz = Annotated[float, Field(gt=0, le=lim.RATE_MAX_HZ)]
+Seconds = Annotated[float, Field(ge=0, le=lim.TIME_MAX_S)]
+Duration = Annotated[float, Field(gt=0, le=lim.TIME_MAX_S)]
+DelayS = Annotated[float, Field(ge=0, le=lim.DELAY_MAX_S)]
+Distance = Annotated[float, Field(gt=0, le=lim.POSITION_MAX_M)]
+Coordinate = Annotated[float, Field(ge=-lim.POSITION_MAX_M, le=lim.POSITION_MAX_M)]
+Velocity = Annotated[float, Field(ge=-lim.SPEED_MAX_MPS, le=lim.SPEED_MAX_MPS)]
+Speed = Annotated[float, Field(gt=0, le=lim.SPEED_MAX_MPS)]
+Acceleration = Annotated[float, Field(ge=-lim.ACCELERATION_MAX_MPS2, le=lim.ACCELERATION_MAX_MPS2)]
+PositionVec = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+VelocityVec = Annotated[list[Velocity], Field(min_length=3, max_length=3)]
+AccelerationVec = Annotated[list[Acceleration], Field(min_length=3, max_length=3)]
+#: A course (deg) about the reference's: one turn either way at most.
+CourseDeg = Annotated[float, Field(ge=-360, le=360)]
 
 
 class _Section(BaseModel):
@@ -50,14 +66,14 @@ class AgentsConfig(_Section):
     count: int = Field(ge=1, le=1000)
     #: Formation offsets c_i, one ``[north, east, down]`` per agent (metres). Generated (and
     #: replaced) when ``formation`` is set.
-    offsets_m: list[Vec3]
+    offsets_m: list[PositionVec]
     #: A model folder under ``aircraft/``.
     aircraft: str = "aerosonde"
     #: Generate ``offsets_m`` for ``count`` agents (see :func:`formation_offsets`); lets a sweep change
     #: ``agents.count`` with consistent offsets. ``None``: use ``offsets_m`` as given.
     formation: Literal["line", "grid", "vee"] | None = None
     #: Spacing of the generated formation (m).
-    spacing_m: Pos = 50.0
+    spacing_m: Distance = 50.0
 
     @model_validator(mode="before")
     @classmethod
@@ -118,13 +134,13 @@ def closest_pair(points: np.ndarray) -> tuple[int, int, float]:
 class TopologyConfig(_Section):
     kind: Literal["paper", "complete", "path", "star", "ring", "random", "edges", "adjacency"] = "paper"
     probability: float | None = Field(default=None, ge=0, le=1)
-    seed: int | None = None
+    seed: int | None = Field(default=None, ge=0)
     edges: list[tuple[int, int]] | None = None
-    weights: list[float] | None = None
+    weights: list[Gain] | None = None
     #: kind = "adjacency": the full weighted matrix (symmetric, nonnegative, zero diagonal).
-    adjacency: list[list[float]] | None = None
+    adjacency: list[list[Annotated[float, Field(ge=0, le=lim.GAIN_MAX)]]] | None = None
     #: Scale every edge weight (the paper uses 1).
-    weight: Pos = 1.0
+    weight: Gain = 1.0
 
     def build(self, n: int) -> topo.Topology:
         """The graph on ``n`` agents."""
@@ -137,7 +153,12 @@ class TopologyConfig(_Section):
                 raise InputError("topology", self.kind, "random needs topology.probability and topology.seed")
             t = topo.random_connected(n, self.probability, self.seed)
         elif self.kind == "adjacency":
-            a = np.asarray(self.adjacency if self.adjacency is not None else [], dtype=float)
+            rows = self.adjacency if self.adjacency is not None else []
+            if len(rows) != n or any(len(row) != n for row in rows):
+                raise InputError("topology.adjacency", [len(row) for row in rows],
+                                 f"kind = 'adjacency' needs an {n} x {n} matrix: {n} rows of {n} weights (row lengths "
+                                 "are shown)")
+            a = np.asarray(rows, dtype=float)
             if a.shape != (n, n):
                 raise InputError("topology.adjacency", self.adjacency, f"kind = 'adjacency' needs an {n} x {n} matrix")
             t = topo.Topology(a, "adjacency")
@@ -153,22 +174,22 @@ class TopologyConfig(_Section):
 
 
 class ControlConfig(_Section):
-    alpha: Pos = 1.0
-    gamma: Pos = 1.0
+    alpha: Gain = 1.0
+    gamma: Gain = 1.0
     #: ``compensated``: receivers add q0(t) - q0(t_send) (THEORY.md 2.1, the default);
     #: ``literal``: the paper's law as printed (steady along-track error with a moving reference);
     #: ``velocity_predict``: q_j + tau p_j, the tempting fix that changes the loop (for study only).
     law: Literal["compensated", "literal", "velocity_predict"] = "compensated"
     #: How often the formation law is evaluated in the JSBSim run (Hz).
-    control_rate_hz: Pos = 20.0
+    control_rate_hz: Hz = 20.0
 
 
 class ReferenceConfig(_Section):
     """Formation centre: q0(t) = q0(0) + p0 t + u0 t^2 / 2 (NED)."""
 
-    position_m: Vec3 = [0.0, 0.0, -300.0]
-    velocity_mps: Vec3 = [20.0, 0.0, 0.0]
-    acceleration_mps2: Vec3 = [0.0, 0.0, 0.0]
+    position_m: PositionVec = [0.0, 0.0, -300.0]
+    velocity_mps: VelocityVec = [20.0, 0.0, 0.0]
+    acceleration_mps2: AccelerationVec = [0.0, 0.0, 0.0]
 
 
 class DelayConfig(_Section):
@@ -176,15 +197,15 @@ class DelayConfig(_Section):
 
     kind: Literal["none", "constant", "sinusoidal", "random"] = "constant"
     #: d, the delay bound (s).
-    max_delay_s: Pos = 0.7
+    max_delay_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)] = 0.7
     #: rho, the bound on the delay rate (dimensionless, < 1).
     max_rate: float = Field(default=0.5, ge=0)
     #: constant: the delay (defaults to d).
-    value_s: float | None = Field(default=None, ge=0)
+    value_s: DelayS | None = None
     #: one independent realisation per directed link (else one tau(t) shared by all links).
     per_link: bool = False
     #: random: correlation time of the bounded random process (s).
-    correlation_time_s: Pos = 2.0
+    correlation_time_s: Duration = 2.0
 
     @model_validator(mode="after")
     def _check(self) -> DelayConfig:
@@ -212,14 +233,14 @@ class InitialConfig(_Section):
 
     kind: Literal["explicit", "box", "flyable"] = "flyable"
     relative_to: Literal["slot", "origin"] = "slot"
-    positions_m: list[Vec3] | None = None
-    velocities_mps: list[Vec3] | None = None
-    position_min_m: Vec3 = [0.0, 0.0, 0.0]
-    position_max_m: Vec3 = [200.0, 200.0, 0.0]
-    velocity_min_mps: Vec3 = [0.0, 0.0, 0.0]
-    velocity_max_mps: Vec3 = [10.0, 10.0, 0.0]
-    speed_range_mps: tuple[float, float] = (18.0, 24.0)
-    course_range_deg: tuple[float, float] = (-20.0, 20.0)
+    positions_m: list[PositionVec] | None = None
+    velocities_mps: list[VelocityVec] | None = None
+    position_min_m: PositionVec = [0.0, 0.0, 0.0]
+    position_max_m: PositionVec = [200.0, 200.0, 0.0]
+    velocity_min_mps: VelocityVec = [0.0, 0.0, 0.0]
+    velocity_max_mps: VelocityVec = [10.0, 10.0, 0.0]
+    speed_range_mps: tuple[Velocity, Velocity] = (18.0, 24.0)
+    course_range_deg: tuple[CourseDeg, CourseDeg] = (-20.0, 20.0)
     #: The state before t = 0, seen through the delays in both runs: ``moving``: straight unaccelerated
     #: flight, q(s) = q(0) + p(0) s, p(s) = p(0) (aircraft already flying; a formation started in its slots
     #: at p0 stays there); ``constant``: q(s) = q(0), p(s) = p(0) (the paper's DDE convention; with the
@@ -248,13 +269,13 @@ class InitialConfig(_Section):
 class NetworkConfig(_Section):
     #: ``ideal``: neighbour state at exactly t - tau(t) (the DDE); ``packet``: discrete messages.
     semantics: Literal["ideal", "packet"] = "ideal"
-    broadcast_rate_hz: Pos = 20.0
+    broadcast_rate_hz: Hz = 20.0
     loss_probability: float = Field(default=0.0, ge=0, lt=1)
     #: A receiver drops a neighbour from its law while the newest message it holds from it is older than
     #: this (s), and takes it back when a fresher one arrives: how a lost UAV or a link outage re-forms
     #: on the remaining graph. ``None``: d + the largest jitter + (k + 1) / broadcast_rate_hz with
     #: k = max(max_consecutive_losses, 4) (:func:`cosim.network.faults.stale_timeout_s`).
-    stale_timeout_s: float | None = Field(default=None, gt=0)
+    stale_timeout_s: Duration | None = None
     #: The most consecutive messages a link may lose at random: the certificates' effective delay bound
     #: assumes it (:func:`cosim.network.faults.effective_delay_bound_s`), and the channel enforces it (after k
     #: losses in a row the next message is delivered); ``None``: no cap, no such assumption.
@@ -272,12 +293,13 @@ class NetworkConfig(_Section):
 #: A link ``[i, j]`` between 0-based agents. With ``directed = false`` (the default) it names both
 #: directions i -> j and j -> i; with ``directed = true`` only sender i -> receiver j.
 Link = tuple[int, int]
-NonNeg = Annotated[float, Field(ge=0)]
+#: Sensor noise and bias standard deviations (units per sensor; at most a million of them).
+SensorStd = Annotated[float, Field(ge=0, le=1e6)]
 
 
 class _Fault(_Section):
     #: When the fault starts (s of simulation time).
-    time_s: NonNeg
+    time_s: Seconds
 
 
 class UavLossFault(_Fault):
@@ -291,7 +313,7 @@ class LinkDownFault(_Fault):
     """No message crosses ``link`` during [time_s, end_s): one in transit at any moment of it is lost."""
 
     kind: Literal["link_down"]
-    end_s: float
+    end_s: Seconds
     link: Link
     directed: bool = False
 
@@ -307,7 +329,7 @@ class BurstLossFault(_Fault):
 
     kind: Literal["burst_loss"]
     #: ``None``: to the end of the run.
-    end_s: float | None = None
+    end_s: Seconds | None = None
     mean_burst_length: float = Field(ge=1)
     loss_rate: float | None = Field(default=None, gt=0, lt=1)
     p_good_to_bad: float | None = Field(default=None, gt=0, le=1)
@@ -367,12 +389,12 @@ class JitterFault(_Fault):
     """
 
     kind: Literal["jitter"]
-    end_s: float | None = None
+    end_s: Seconds | None = None
     distribution: Literal["uniform", "truncated_normal"] = "uniform"
-    max_s: Pos
-    min_s: NonNeg = 0.0
-    mean_s: float | None = None
-    std_s: float | None = Field(default=None, gt=0)
+    max_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)]
+    min_s: DelayS = 0.0
+    mean_s: Annotated[float, Field(ge=-lim.DELAY_MAX_S, le=lim.DELAY_MAX_S)] | None = None
+    std_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)] | None = None
     links: list[Link] | None = None
     directed: bool = False
 
@@ -415,16 +437,17 @@ class FlightConfig(_Section):
     origin_latitude_deg: float = Field(default=47.0, ge=-89, le=89)
     origin_longitude_deg: float = Field(default=8.0, ge=-180, le=180)
     #: Stop a run below this altitude (m above sea level).
-    min_altitude_m: float = 50.0
+    min_altitude_m: Coordinate = 50.0
     #: Reject initial states or offsets that put two UAVs closer than this (m).
-    safety_distance_m: float = Field(default=10.0, ge=0)
+    safety_distance_m: float = Field(default=10.0, ge=0, le=lim.POSITION_MAX_M)
     max_bank_deg: float = Field(default=35.0, gt=0, lt=80)
-    max_load_factor: float = Field(default=2.0, gt=1)
-    min_load_factor: float = Field(default=0.3, ge=0)
+    #: The lift envelope (g): above 1 g to turn, below it to descend.
+    max_load_factor: float = Field(default=2.0, gt=1, le=20)
+    min_load_factor: float = Field(default=0.3, ge=0, lt=1)
     #: Guidance speed envelope (m/s): the law may not decelerate below / accelerate above these.
     #: ``None``: floor 1.1 x the 1-g stall speed, no ceiling (thrust-limited).
-    min_speed_mps: float | None = Field(default=None, gt=0)
-    max_speed_mps: float | None = Field(default=None, gt=0)
+    min_speed_mps: Speed | None = None
+    max_speed_mps: Speed | None = None
     #: Inner-loop lag compensation (s): the law sees the own state predicted this far ahead,
     #: qbar + tau pbar and pbar + tau (a - u0) with the measured acceleration a (a lead that cancels a
     #: first-order guidance/autopilot lag of tau; see cosim/coordinator.py). 0 disables it.
@@ -451,11 +474,11 @@ class ShearConfig(_Section):
     #: ``none``: uniform wind; ``power``: W (h / h_ref)^exponent; ``log``: W ln(h / z0) / ln(h_ref / z0).
     kind: Literal["none", "power", "log"] = "none"
     #: Height above ground (m) at which ``environment.wind_ned_mps`` holds (10 m: the meteorological standard).
-    reference_height_m: Pos = 10.0
+    reference_height_m: Distance = 10.0
     #: Power-law (Hellmann) exponent: 1/7 over open terrain, about 0.1 over water, 0.25-0.4 over towns.
     exponent: float = Field(default=1.0 / 7.0, gt=0, lt=1)
     #: Roughness length z0 (m) of the logarithmic profile: 0.0002 water, 0.03 open terrain, 1 towns.
-    roughness_m: float = Field(default=0.03, gt=0)
+    roughness_m: Distance = 0.03
 
     @model_validator(mode="after")
     def _check(self) -> ShearConfig:
@@ -469,12 +492,12 @@ class GustConfig(_Section):
     """A 1-cosine gust, A (1 - cos(2 pi (t - time_s) / D)) / 2 for t in [time_s, time_s + D], in the local NED
     frame (JSBSim's cosine gust)."""
 
-    time_s: NonNeg
+    time_s: Seconds
     #: D (s); or give ``length_m``, the gust's length in the air (D = length / the reference's airspeed).
-    duration_s: float | None = Field(default=None, gt=0)
-    length_m: float | None = Field(default=None, gt=0)
+    duration_s: Duration | None = None
+    length_m: Distance | None = None
     #: A, the peak gust velocity (m/s, NED: the direction the air moves towards).
-    amplitude_ned_mps: Vec3
+    amplitude_ned_mps: VelocityVec
     #: The UAVs that fly through it (0-based); None: every UAV.
     agents: list[Annotated[int, Field(ge=0)]] | None = None
 
@@ -492,7 +515,7 @@ class EnvironmentConfig(_Section):
 
     #: Steady wind (m/s, NED, the direction the air moves towards: [0, 5, 0] blows towards the east), at the
     #: shear's reference height when ``shear.kind`` is not ``none``.
-    wind_ned_mps: Vec3 = [0.0, 0.0, 0.0]
+    wind_ned_mps: VelocityVec = [0.0, 0.0, 0.0]
     shear: ShearConfig = ShearConfig()
     #: MIL-F-8785C turbulence class: W20 = 15 / 30 / 45 kt at low altitude, exceedance 10^-2 / 10^-3 / 10^-5 above.
     turbulence: Literal["none", "light", "moderate", "severe"] = "none"
@@ -500,7 +523,7 @@ class EnvironmentConfig(_Section):
     turbulence_model: Literal["dryden", "tustin"] = "dryden"
     #: Wind speed at 20 ft (m/s) replacing the class's W20; alone (``turbulence = "none"``) it picks the nearest
     #: class for the high-altitude intensities.
-    windspeed_at_20ft_mps: float | None = Field(default=None, gt=0)
+    windspeed_at_20ft_mps: Speed | None = None
     #: ``[[environment.gusts]]``: 1-cosine gusts (at most 4 per UAV, not overlapping in time on one UAV).
     gusts: list[GustConfig] = []
 
@@ -532,13 +555,13 @@ class GnssConfig(_Section):
     """GNSS-like position and velocity for the law and the network (cosim/flight/sensors.py)."""
 
     #: Fixes per second.
-    rate_hz: Pos = 10.0
+    rate_hz: Hz = 10.0
     #: Standard deviation of each fix's white error per axis: position (m), velocity (m/s).
-    position_noise_m: NonNeg = 0.0
-    velocity_noise_mps: NonNeg = 0.0
+    position_noise_m: Annotated[float, Field(ge=0, le=lim.POSITION_MAX_M)] = 0.0
+    velocity_noise_mps: Annotated[float, Field(ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
     #: Standard deviation of each UAV's constant error per axis, drawn once: position (m), velocity (m/s).
-    position_bias_m: NonNeg = 0.0
-    velocity_bias_mps: NonNeg = 0.0
+    position_bias_m: Annotated[float, Field(ge=0, le=lim.POSITION_MAX_M)] = 0.0
+    velocity_bias_mps: Annotated[float, Field(ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
     #: Age of a fix when it becomes usable (s).
     latency_s: float = Field(default=0.0, ge=0, le=5)
     #: Propagate the newest fix to the current time with its velocity (a minimal navigation filter); false:
@@ -550,8 +573,8 @@ class InnerSensorConfig(_Section):
     """A sensor of the inner loops: white noise per FDM step and a constant per-UAV bias (standard deviations;
     units: see :mod:`cosim.flight.sensors`)."""
 
-    noise_std: NonNeg = 0.0
-    bias_std: NonNeg = 0.0
+    noise_std: SensorStd = 0.0
+    bias_std: SensorStd = 0.0
 
 
 class AirspeedSensorConfig(InnerSensorConfig):
@@ -575,6 +598,10 @@ class SensorsConfig(_Section):
     accelerometers: InnerSensorConfig | None = None
 
 
+#: Slowest reference airspeed (m/s) at which a gust's length is turned into its duration (length / airspeed).
+MIN_GUST_AIRSPEED_MPS = 1.0
+
+
 def check_environment(sc: Scenario) -> None:
     """Cross-checks of ``[environment]`` and ``[sensors]`` against the rest of the scenario (``ValueError``):
     gust UAVs exist, one UAV's gusts do not overlap (JSBSim runs one cosine gust at a time) and fit its gust
@@ -587,6 +614,10 @@ def check_environment(sc: Scenario) -> None:
         airspeed = reference_airspeed_mps(sc)
         per_agent: dict[int, list[tuple[float, float]]] = {}
         for k, gust in enumerate(env.gusts):
+            if gust.length_m is not None and not airspeed > MIN_GUST_AIRSPEED_MPS:
+                raise ValueError(f"environment.gusts[{k}].length_m: got {gust.length_m}; a gust given by its length "
+                                 f"needs the reference's airspeed (|p0 - wind| = {airspeed:.3g} m/s) above "
+                                 f"{MIN_GUST_AIRSPEED_MPS:g} m/s to cross it: give duration_s instead")
             agents = gust.agents if gust.agents is not None else list(range(n))
             bad = [a for a in agents if a >= n]
             if bad:
@@ -610,9 +641,9 @@ def check_environment(sc: Scenario) -> None:
 
 class IntegrationConfig(_Section):
     #: Fixed step of the reference (ideal) simulation (s).
-    dt_s: Pos = 0.01
+    dt_s: Annotated[float, Field(gt=0, le=1)] = 0.01
     #: Rate of the saved time series (Hz); both models are sampled on the same grid.
-    output_rate_hz: Pos = 20.0
+    output_rate_hz: Hz = 20.0
 
     def sample_count(self, duration_s: float) -> int:
         """T, the number of samples of :meth:`output_times`."""
@@ -627,27 +658,27 @@ class MonitorsConfig(_Section):
     """The in-flight monitors' parameters (definitions in :mod:`cosim.monitors`)."""
 
     #: Convergence tolerance on the worst agent's formation error (m).
-    tolerance_m: Pos = 1.0
+    tolerance_m: Distance = 1.0
     #: A model converged only if its error stayed below the tolerance for at least this long (s) before the
     #: end, or for the whole run: a dip into the band in the run's last seconds is no evidence that it
     #: settled. Long against the law's slowest oscillation (periods of 3-9 s for gains near 1) and the ~3 s
     #: correlation of the error in turbulence; raise it for slower loops.
-    settle_dwell_s: float = Field(default=10.0, ge=0)
+    settle_dwell_s: Seconds = 10.0
     #: A loss of separation below ``flight.safety_distance_m``: ``record`` it and go on, or ``stop`` the flight.
     on_separation: Literal["record", "stop"] = "record"
     #: Divergence (cosim.monitors): window W (s); growth G of the error envelope per window in 2 consecutive
     #: windows, or 5 % growth in each of ``divergence_windows`` windows; and the envelope above
     #: ``divergence_factor`` x max(initial error, tolerance).
-    divergence_window_s: Pos = 15.0
+    divergence_window_s: Duration = 15.0
     divergence_growth: float = Field(default=2.0, gt=1)
     divergence_windows: int = Field(default=4, ge=2)
     divergence_factor: float = Field(default=3.0, ge=1)
     #: Speed (m/s) and altitude (m) beyond which a flown model diverged; None: twice the fastest initial or
     #: reference speed (cosim.monitors.OVERSPEED_FACTOR), and 1000 m above the highest start.
-    max_speed_mps: float | None = Field(default=None, gt=0)
-    max_altitude_m: float | None = None
+    max_speed_mps: Speed | None = None
+    max_altitude_m: Coordinate | None = None
     #: The final window (s; at least a quarter of the run) over which saturation and oscillation are judged.
-    final_window_s: Pos = 20.0
+    final_window_s: Duration = 20.0
     #: Share of the final window at a limit or stop that counts as sustained saturation.
     saturation_share: float = Field(default=0.5, gt=0, le=1)
     #: Peak-to-peak bank oscillation (deg) that counts as a limit cycle.
@@ -670,13 +701,30 @@ class CertificateConfig(_Section):
     max_delay: bool = False
 
 
+def plain_name(v: str) -> str:
+    """``v`` if it can name an output folder (a scenario's reports/<name>, a sweep's, a sweep part's): it must
+    not climb out of its parent or nest, and must fit a file system's name (else ``ValueError``)."""
+    if not v or v in (".", "..") or any(c in v for c in "/\\\0") or v != v.strip() or not v.isprintable():
+        raise ValueError("must be a plain folder name (it names the output folder): no '/' or '\\', no control "
+                         "characters or surrounding spaces, not empty, '.' or '..'")
+    if len(v.encode()) > MAX_NAME_BYTES:
+        raise ValueError(f"is {len(v.encode())} bytes long; at most {MAX_NAME_BYTES} (it names the output folder "
+                         "and files; most file systems allow 255 bytes a name)")
+    return v
+
+
+#: Longest scenario name (bytes, UTF-8): it names reports/<name> and sweep run folders, with room left for a
+#: sweep's run suffix within the 255 bytes most file systems allow a name.
+MAX_NAME_BYTES = 128
+
+
 class Scenario(_Section):
     """A complete experiment. Build with :func:`load_scenario` or ``Scenario.model_validate(dict)``."""
 
     name: str = "scenario"
     description: str = ""
     seed: int = Field(default=0, ge=0)
-    duration_s: Pos = 60.0
+    duration_s: Duration = 60.0
     #: ``reference``: ideal model only; ``both``: JSBSim co-simulation and its reference run.
     model: Literal["reference", "both"] = "both"
     agents: AgentsConfig
@@ -700,11 +748,7 @@ class Scenario(_Section):
     @field_validator("name")
     @classmethod
     def _plain_name(cls, v: str) -> str:
-        # the name is the default output folder, reports/<name>: it must not climb out of it or nest
-        if not v or v in (".", "..") or any(c in v for c in "/\\\0") or v != v.strip():
-            raise ValueError("must be a plain folder name (the default output is reports/<name>): no '/' or '\\', "
-                             "not empty, '.' or '..'")
-        return v
+        return plain_name(v)
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Scenario:

@@ -71,6 +71,8 @@ SCENARIO_CASES = [
     ("name-climbs", REFERENCE, {"name": "../elsewhere"}, "name"),
     ("name-nests", REFERENCE, {"name": "a/b"}, "name"),
     ("name-dot", REFERENCE, {"name": "."}, "name"),
+    ("name-300-bytes", REFERENCE, {"name": "a" * 300}, "name"),
+    ("name-control-character", REFERENCE, {"name": "a\x01b"}, "name"),
     ("seed-negative", REFERENCE, {"seed": -1}, "seed"),
     ("seed-float", REFERENCE, {"seed": 1.5}, "seed"),
     ("seed-string", REFERENCE, {"seed": "one"}, "seed"),
@@ -78,8 +80,9 @@ SCENARIO_CASES = [
     ("duration-negative", REFERENCE, {"duration_s": -5.0}, "duration_s"),
     ("duration-inf", REFERENCE, {"duration_s": float("inf")}, "duration_s"),
     ("duration-nan", REFERENCE, {"duration_s": float("nan")}, "duration_s"),
-    ("duration-1e9", REFERENCE, {"duration_s": 1e9}, "GiB"),
-    ("duration-1e9-both", BOTH, {"duration_s": 1e9}, "GiB"),
+    ("duration-1e9", REFERENCE, {"duration_s": 1e9}, "duration_s"),  # beyond cosim.limits.TIME_MAX_S
+    ("duration-1e6", REFERENCE, {"duration_s": 1e6}, "GiB"),  # inside it, refused by the memory estimate
+    ("duration-1e6-both", BOTH, {"duration_s": 1e6}, "GiB"),
     ("duration-string", REFERENCE, {"duration_s": "long"}, "duration_s"),
     ("model-unknown", REFERENCE, {"model": "jsbsim"}, "model"),
     ("model-number", REFERENCE, {"model": 3}, "model"),
@@ -121,14 +124,24 @@ SCENARIO_CASES = [
     ("adjacency-shape", REFERENCE, {"topology.kind": "adjacency", "topology.adjacency": [[0, 1], [1, 0]]},
      "topology.adjacency"),
     ("adjacency-negative", REFERENCE, {"topology.kind": "adjacency",
-                                       "topology.adjacency": [[0, -1, 0], [-1, 0, 1], [0, 1, 0]]}, ">= 0"),
+                                       "topology.adjacency": [[0, -1, 0], [-1, 0, 1], [0, 1, 0]]},
+     "greater than or equal to 0"),
     ("topology-weight-zero", REFERENCE, {"topology.weight": 0.0}, "topology.weight"),
+    ("topology-weight-1e300", REFERENCE, {"topology.weight": 1e300}, "topology.weight"),
+    ("edges-weight-1e300", REFERENCE, {"topology.kind": "edges", "topology.edges": [[0, 1], [1, 2]],
+                                       "topology.weights": [1e300, 1.0]}, "topology.weights"),
+    ("adjacency-ragged", REFERENCE, {"topology.kind": "adjacency",
+                                     "topology.adjacency": [[0, 1, 0], [1, 0], [0, 1, 0]]}, "topology.adjacency"),
+    ("random-seed-negative", REFERENCE, {"topology.kind": "random", "topology.probability": 0.5,
+                                         "topology.seed": -1}, "topology.seed"),
     # control
     ("alpha-zero", REFERENCE, {"control.alpha": 0.0}, "control.alpha"),
     ("alpha-negative", REFERENCE, {"control.alpha": -1.0}, "control.alpha"),
     ("alpha-nan", REFERENCE, {"control.alpha": float("nan")}, "control.alpha"),
     ("gamma-zero", REFERENCE, {"control.gamma": 0.0}, "control.gamma"),
     ("gamma-inf", REFERENCE, {"control.gamma": float("inf")}, "control.gamma"),
+    ("alpha-1e300", REFERENCE, {"control.alpha": 1e300}, "control.alpha"),
+    ("gamma-1e-300", REFERENCE, {"control.gamma": 1e-300}, "control.gamma"),
     ("law-unknown", REFERENCE, {"control.law": "fast"}, "control.law"),
     ("control-rate-zero", REFERENCE, {"control.control_rate_hz": 0.0}, "control.control_rate_hz"),
     ("control-rate-above-fdm", REFERENCE, {"control.control_rate_hz": 500.0}, "control.control_rate_hz"),
@@ -136,6 +149,8 @@ SCENARIO_CASES = [
     ("control-period-vs-loop", BOTH, {"control.alpha": 30.0, "control.gamma": 3.0}, "control.control_rate_hz"),
     # reference
     ("reference-position-2d", REFERENCE, {"reference.position_m": [0.0, 0.0]}, "reference.position_m"),
+    ("reference-position-1e300", REFERENCE, {"reference.position_m": [1e300, 0.0, -300.0]}, "reference.position_m"),
+    ("reference-velocity-1e200", REFERENCE, {"reference.velocity_mps": [1e200, 0.0, 0.0]}, "reference.velocity_mps"),
     ("reference-velocity-string", REFERENCE, {"reference.velocity_mps": ["fast", 0.0, 0.0]},
      "reference.velocity_mps"),
     ("reference-acceleration-nan", REFERENCE, {"reference.acceleration_mps2": [float("nan"), 0.0, 0.0]},
@@ -158,6 +173,7 @@ SCENARIO_CASES = [
     ("delay-zero", REFERENCE, {"delay.max_delay_s": 0.0}, "delay.max_delay_s"),
     ("delay-negative", REFERENCE, {"delay.max_delay_s": -1.0}, "delay.max_delay_s"),
     ("delay-inf", REFERENCE, {"delay.max_delay_s": float("inf")}, "delay.max_delay_s"),
+    ("delay-1e300", REFERENCE, {"delay.max_delay_s": 1e300}, "delay.max_delay_s"),
     ("rho-one", REFERENCE, {"delay.max_rate": 1.0}, "delay.max_rate"),
     ("rho-negative", REFERENCE, {"delay.max_rate": -0.1}, "delay.max_rate"),
     ("rho-above-one", REFERENCE, {"delay.max_rate": 1.5}, "delay.max_rate"),
@@ -176,6 +192,10 @@ SCENARIO_CASES = [
                                          "initial.position_max_m": [0.0, 0.0, 0.0]}, "initial.position_min"),
     ("initial-speed-negative", REFERENCE, {"initial.speed_range_mps": [-5.0, 20.0]}, "speed_range_mps"),
     ("initial-speed-reversed", REFERENCE, {"initial.speed_range_mps": [24.0, 18.0]}, "speed_range_mps"),
+    ("initial-course-1e308", REFERENCE, {"initial.course_range_deg": [-1e308, 1e308]}, "course_range_deg"),
+    ("initial-positions-1e300", REFERENCE, {"initial.kind": "explicit", "initial.velocities_mps": [[20, 0, 0]] * 3,
+                                            "initial.positions_m": [[1e300, 0, 0], [0, 100, 0], [0, 200, 0]]},
+     "initial.positions_m"),
     ("initial-history-unknown", REFERENCE, {"initial.history": "none"}, "initial.history"),
     ("initial-relative-unknown", REFERENCE, {"initial.relative_to": "world"}, "initial.relative_to"),
     ("initial-below-stall", BOTH, {"initial.speed_range_mps": [10.0, 12.0]}, "stall"),
@@ -206,12 +226,18 @@ SCENARIO_CASES = [
     ("bank-90", REFERENCE, {"flight.max_bank_deg": 90.0}, "flight.max_bank_deg"),
     ("load-factor-one", REFERENCE, {"flight.max_load_factor": 1.0}, "flight.max_load_factor"),
     ("load-factor-negative", REFERENCE, {"flight.min_load_factor": -1.0}, "flight.min_load_factor"),
+    ("min-load-factor-one", REFERENCE, {"flight.min_load_factor": 1.0}, "flight.min_load_factor"),
     ("safety-negative", REFERENCE, {"flight.safety_distance_m": -1.0}, "flight.safety_distance_m"),
     ("lag-compensation-2", REFERENCE, {"flight.lag_compensation_s": 2.0}, "flight.lag_compensation_s"),
     ("speed-limits-reversed", BOTH, {"flight.min_speed_mps": 25.0, "flight.max_speed_mps": 20.0},
      "flight.min_speed_mps"),
     # a guidance floor below stall lets the law slow the aircraft into a stall (aerosonde: 16.2 m/s at 300 m)
     ("speed-floor-below-stall", BOTH, {"flight.min_speed_mps": 12.0}, "flight.min_speed_mps"),
+    # environment, faults
+    ("gust-length-without-airspeed", REFERENCE, {"reference.velocity_mps": [0.0, 0.0, 0.0], "environment.gusts": [
+        {"time_s": 0.5, "length_m": 10.0, "amplitude_ned_mps": [0.0, 3.0, 0.0]}]}, "environment.gusts[0].length_m"),
+    ("jitter-1e300", REFERENCE, {"network.semantics": "packet", "faults": [
+        {"kind": "jitter", "time_s": 0.0, "max_s": 1e300}]}, "max_s"),
     # integration
     ("dt-zero", REFERENCE, {"integration.dt_s": 0.0}, "integration.dt_s"),
     ("dt-10-no-delay", REFERENCE, {"integration.dt_s": 10.0, "delay.kind": "none"}, "integration.dt_s"),
@@ -220,7 +246,9 @@ SCENARIO_CASES = [
     ("dt-negative", REFERENCE, {"integration.dt_s": -0.01}, "integration.dt_s"),
     ("output-rate-zero", REFERENCE, {"integration.output_rate_hz": 0.0}, "integration.output_rate_hz"),
     ("output-rate-absurd", REFERENCE, {"integration.output_rate_hz": 1e9, "flight.fdm_rate_hz": 1e9,
-                                       "duration_s": 100.0}, "GiB"),
+                                       "duration_s": 100.0}, "integration.output_rate_hz"),
+    ("output-rate-huge", REFERENCE, {"integration.output_rate_hz": 1e5, "flight.fdm_rate_hz": 1e5,
+                                     "duration_s": 1000.0}, "GiB"),
     ("integration-unknown-key", REFERENCE, {"integration.step": 0.01}, "integration.step"),
 ]
 
@@ -321,6 +349,16 @@ CLI_CASES = [
     ("margin-tau-negative", ["margin", "-t", "paper", "--tau", "-1"], "--tau"),
     ("margin-tau-abc", ["margin", "-t", "paper", "--tau", "abc"], "--tau"),
     ("margin-alpha-inf", ["margin", "-t", "paper", "--alpha", "inf"], "alpha"),
+    ("margin-alpha-1e300", ["margin", "-t", "paper", "--alpha", "1e300"], "--alpha"),
+    ("margin-tau-1e300", ["margin", "-t", "paper", "--tau", "1e300"], "--tau"),
+    ("margin-count-1e8", ["margin", "-t", "ring:3", "--count", "100000000"], "--count"),
+    ("certify-alpha-1e300", ["certify", "-t", "ring:3", "--rho", "0.5", "--alpha", "1e300"], "--alpha"),
+    ("certify-gamma-1e-300", ["certify", "-t", "ring:3", "--rho", "0.5", "--gamma", "1e-300"], "--gamma"),
+    ("certify-d-1e300", ["certify", "-t", "ring:3", "--rho", "0.5", "--d", "1e300"], "--d"),
+    ("design-d-1e300", ["design", "-t", "ring:3", "--d", "1e300"], "--d"),
+    ("design-write-a-folder", ["design", str(PAPER_IDEAL), "--write", str(ROOT / "scenarios")], "--write"),
+    ("run-out-empty", ["run", str(PAPER_IDEAL), "--out", ""], "--out"),
+    ("run-out-name-too-long", ["run", str(PAPER_IDEAL), "--out", "{out}/" + "b" * 300], "--out"),
     ("report-missing-argument", ["report"], "Missing argument"),
     ("report-no-folder", ["report", "/nonexistent/run"], "RUN_DIR"),
     ("sweep-missing-argument", ["sweep"], "Missing argument"),
@@ -372,6 +410,7 @@ SWEEP_CASES = [
                         '[parts.grid]\nseed = [2]\n', "unique"),
     ("name-with-slash", None, "name"),
     ("tolerance-zero", "tolerance_m = 0.0\n[grid]\nseed = [1]\n", "tolerance_m"),
+    ("tolerance-inf", "tolerance_m = inf\n[grid]\nseed = [1]\n", "tolerance_m"),
     ("save-unknown", 'save = "everything"\n[grid]\nseed = [1]\n', "save"),
     ("report-section-unknown", '[report]\nsections = ["pictures"]\n[grid]\nseed = [1]\n', "sections"),
 ]
@@ -392,8 +431,8 @@ def test_bad_sweep_file(refused, tmp_path, case, body, expect):
     refused(["sweep", str(f), "--workers", "1", "--out", "{out}", "--no-progress"], expect)
 
 
-@pytest.mark.parametrize("workers", ["0", "-1"])
-def test_sweep_workers_below_one(refused, tmp_path, workers):
+@pytest.mark.parametrize("workers", ["0", "-1", "100000"])
+def test_sweep_workers_outside_the_local_range(refused, tmp_path, workers):
     f = _write(tmp_path / "sweep.toml", _sweep_text("ok", "[grid]\nseed = [1]\n"))
     refused(["sweep", str(f), "--workers", workers, "--out", "{out}"], "--workers")
 

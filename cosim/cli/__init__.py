@@ -23,6 +23,8 @@ import importlib
 import sys
 import tempfile
 import traceback
+from contextlib import contextmanager
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -40,6 +42,26 @@ app = typer.Typer(
 )
 #: Messages on stderr are never wrapped (a message is one line, whatever the terminal's width).
 err_console = Console(stderr=True, soft_wrap=True)
+
+
+def path_option(value: str) -> Path:
+    """The parser of the commands' path options: an empty string is refused (a usage error, exit 2) rather than
+    read as the current folder, as ``Path("")`` would be; ``.`` still names it."""
+    if not str(value).strip():
+        raise typer.BadParameter("got ''; must name a path (. for the current folder)")
+    return Path(value)
+
+
+@contextmanager
+def options_named(names: dict[str, str]):
+    """Within it, an :class:`InputError` on a library parameter (``speed_mps``) names the command-line option
+    the user typed (``--speed``) instead: ``names`` maps the one to the other."""
+    try:
+        yield
+    except InputError as exc:
+        if exc.field not in names:
+            raise
+        raise InputError(names[exc.field], exc.value, exc.allowed) from None
 
 
 def _click_exceptions(name: str) -> tuple[type[BaseException], ...]:

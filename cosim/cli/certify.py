@@ -13,8 +13,11 @@ from typing import Any
 
 import typer
 
-from cosim.cli import app
+from cosim.cli import app, options_named
 
+#: Most rightmost roots per delay that ``cosim margin --count`` computes: the collocation (degree <= 60,
+#: cosim.stability.spectrum) resolves the rightmost few dozen roots, not thousands.
+MAX_ROOT_COUNT = 50
 _CRITERIA_HELP = "Comma-separated subset of: paper, delay_independent, jensen, wirtinger, small_gain."
 
 
@@ -178,10 +181,14 @@ def certify(
         title = f"{sc.name}: {res['topology']}, alpha = {res['alpha']:g}, gamma = {res['gamma']:g}"
     else:
         from cosim.network.topology import parse_topology
+        from cosim.stability.error_system import check_gains
+        from cosim.stability.report import check_delay_class
 
         top = parse_topology(topology)
         if rho is None:
             raise InputError("--rho", None, "required with --topology: the delay-rate bound in [0, 1)")
+        alpha, gamma = check_gains(alpha, gamma, ("--alpha", "--gamma"))
+        rho, d = check_delay_class(rho, d, ("--rho", "--d"))
         res = certify_api(top, alpha, gamma, rho, d, _parse_criteria(criteria),
                           budget_s=DEFAULT_BUDGET_S if budget is None else limit, max_delay=max_delay)
         title = f"{top.name}, alpha = {alpha:g}, gamma = {gamma:g}"
@@ -239,19 +246,17 @@ def margin(
     """Exact constant-delay margin (imaginary-axis crossings) and the rightmost characteristic roots; with
     --aircraft, also the margin of the aircraft's loop (the identified lags per axis and the lead)."""
     from cosim.errors import InputError
+    from cosim.limits import DELAY_MAX_S, check_range
     from cosim.network.topology import parse_topology
     from cosim.stability import consensus_margin, consensus_rightmost_roots
     from cosim.stability.error_system import check_gains, symmetry_blocks
 
     top = parse_topology(topology)
-    alpha, gamma = check_gains(alpha, gamma)
-    if count < 1:
-        raise InputError("--count", count, "must be >= 1")
+    alpha, gamma = check_gains(alpha, gamma, ("--alpha", "--gamma"))
+    if not 1 <= count <= MAX_ROOT_COUNT:
+        raise InputError("--count", count, f"must be in [1, {MAX_ROOT_COUNT}] roots per delay")
+    taus = [check_range("--tau", t, 0.0, DELAY_MAX_S, "s") for t in tau or []]
     res = consensus_margin(top, alpha, gamma)
-    taus = list(tau) if tau else []
-    for t in taus:
-        if not (math.isfinite(t) and t >= 0):
-            raise InputError("--tau", t, "delays must be finite and >= 0 (s)")
     if not taus:
         m = res["exact_margin_s"]
         taus = [0.0, 1.0, 2.0, 5.0] if not m else [0.0, 0.5 * m, m, 1.5 * m]  # m = 0: unstable without delay
@@ -306,7 +311,8 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
         raise InputError("--lead", lead_s, "must be in [0, 1] s")
     if not (math.isfinite(control_rate_hz) and control_rate_hz >= 0):
         raise InputError("--control-rate", control_rate_hz, "must be >= 0 Hz (0: the continuous-time law only)")
-    resp = identify(aircraft, speed_mps, altitude_m)
+    with options_named({"aircraft": "--aircraft", "speed_mps": "--speed", "altitude_m": "--altitude"}):
+        resp = identify(aircraft, speed_mps, altitude_m)
     loop = LoopDescription(top, alpha, gamma, lags=aircraft_lags(resp), lead_s=lead_s,
                            label=f"{aircraft} at {speed_mps:g} m/s")
     m = loop_margin(loop)

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import typer
 
-from cosim.cli import app
+from cosim.cli import app, options_named, path_option
 
 
 @app.command()
@@ -20,7 +19,8 @@ def design(
     aircraft: str | None = typer.Option(None, "--aircraft", help="Design for this aircraft's loop (identified "
                                         "lags, bandwidth and envelope), with --topology."),
     control_rate: float = typer.Option(20.0, "--control-rate", help="The law's rate (Hz), with --topology."),
-    write: Path | None = typer.Option(None, "--write", help="Write the scenario with the designed gains here."),
+    write: Path | None = typer.Option(None, "--write", parser=path_option,
+                                       help="Write the scenario with the designed gains here."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
 ) -> None:
     """Design alpha, gamma and an edge-weight scale: the largest guaranteed decay rate of the loop that will
@@ -34,6 +34,10 @@ def design(
                          "give a scenario file, or --topology with --d")
     if write is not None and scenario is None:
         raise InputError("--write", str(write), "needs a scenario to write a variant of")
+    if write is not None:
+        from cosim.output import check_writable_file
+
+        check_writable_file(write, "--write")  # before the design's minutes of LMIs, not after them
     if scenario is not None:
         from cosim.flight.identify import identify_for_scenario
         from cosim.runner import aircraft_model
@@ -47,9 +51,6 @@ def design(
         problem = _topology_problem(topology, d, rho, aircraft, control_rate)
     result = run_design(problem)
     if write is not None:
-        from cosim.output import check_writable
-
-        check_writable(write.parent if str(write.parent) else Path("."), "--write")
         write_designed_scenario(sc, result, write)
     if as_json:
         from cosim.stability import json_default
@@ -77,15 +78,15 @@ def design(
 def _topology_problem(topology: str, d: float | None, rho: float, aircraft: str | None, control_rate: float):
     from cosim.design import DesignProblem
     from cosim.errors import InputError
+    from cosim.limits import RATE_MAX_HZ, check_range
     from cosim.network.topology import parse_topology
     from cosim.stability import LoopDescription
+    from cosim.stability.report import check_delay_class
 
-    if d is None or not (math.isfinite(d) and d > 0):
-        raise InputError("--d", d, "the delay bound must be finite and > 0 (s)")
-    if not (math.isfinite(rho) and 0 <= rho < 1):
-        raise InputError("--rho", rho, "must be in [0, 1)")
-    if not (math.isfinite(control_rate) and control_rate > 0):
-        raise InputError("--control-rate", control_rate, "must be > 0 (Hz)")
+    if d is None:
+        raise InputError("--d", d, "required with --topology: the delay bound (s, > 0)")
+    rho, d = check_delay_class(rho, d, ("--rho", "--d"))
+    control_rate = check_range("--control-rate", control_rate, 0.0, RATE_MAX_HZ, "Hz", low_open=True)
     top = parse_topology(topology)
     lags, bw, box = None, None, None
     if aircraft is not None:
@@ -94,7 +95,8 @@ def _topology_problem(topology: str, d: float | None, rho: float, aircraft: str 
         from cosim.flight.identify import identify
         from cosim.pointmass import aircraft_lags
 
-        resp = identify(aircraft)
+        with options_named({"aircraft": "--aircraft"}):
+            resp = identify(aircraft)
         lags, env = aircraft_lags(resp), resp.envelope
         bw = env.bandwidth_rad_s.get("cross")
         box = np.array([min(abs(env.along_mps2[0]), env.along_mps2[1]), env.cross_mps2,

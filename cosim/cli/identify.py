@@ -12,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from cosim.cli import app
+from cosim.cli import app, options_named, path_option
 from cosim.scenario import DEFAULT_FDM_RATE_HZ as FDM_RATE_HZ
 
 
@@ -39,6 +39,11 @@ def envelope_lines(env) -> list[str]:
     return lines
 
 
+#: The identification's parameters and the options that set them (for messages).
+IDENTIFY_OPTIONS = {"aircraft": "AIRCRAFT", "speed_mps": "--speed", "altitude_m": "--altitude",
+                    "fdm_rate_hz": "--fdm-rate"}
+
+
 @app.command("identify")
 def identify_cmd(
     aircraft: str = typer.Argument(..., help="Model folder under aircraft/ (e.g. aerosonde)."),
@@ -47,7 +52,8 @@ def identify_cmd(
     fdm_rate: float = typer.Option(FDM_RATE_HZ, "--fdm-rate", help="JSBSim rate (Hz); default the scenarios' "
                                    "default flight.fdm_rate_hz."),
     as_json: bool = typer.Option(False, "--json", help="Print the identification as JSON."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Write identification.json and .png here."),
+    out: Path | None = typer.Option(None, "--out", "-o", parser=path_option,
+                                     help="Write identification.json and .png here."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Fly again; neither read nor write the cache."),
 ) -> None:
     """Identify how AIRCRAFT realises acceleration commands (per axis) and measure its envelope."""
@@ -57,8 +63,9 @@ def identify_cmd(
         from cosim.output import check_writable
 
         check_writable(out)  # before the flights: a file or an unwritable place is bad input, not a crash
-    ident = identification(aircraft, speed, altitude, fdm_rate_hz=fdm_rate, cache=not no_cache,
-                           records=out is not None)
+    with options_named(IDENTIFY_OPTIONS):
+        ident = identification(aircraft, speed, altitude, fdm_rate_hz=fdm_rate, cache=not no_cache,
+                               records=out is not None)
     r = ident.response
     if out is not None:
         from cosim.report.identify_plots import identification_figure

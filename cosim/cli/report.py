@@ -6,13 +6,14 @@ from pathlib import Path
 
 import typer
 
-from cosim.cli import app, err_console
+from cosim.cli import app, err_console, path_option
 
 
 @app.command()
 def report(
     run_dir: Path = typer.Argument(..., help="A run folder written by `cosim run` (holds summary.json, ...)."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Where to write report.html (default: RUN_DIR)."),
+    out: Path | None = typer.Option(None, "--out", "-o", parser=path_option,
+                                     help="Where to write report.html (default: RUN_DIR)."),
     acmi: bool = typer.Option(True, "--acmi/--no-acmi", help="Also write the Tacview recording flight.acmi."),
 ) -> None:
     """Rebuild the HTML report (and the Tacview flight.acmi) of a saved run."""

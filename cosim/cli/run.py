@@ -7,7 +7,7 @@ from typing import Any
 
 import typer
 
-from cosim.cli import app, err_console, interruption_reported, on_interrupt
+from cosim.cli import app, err_console, interruption_reported, on_interrupt, path_option
 from cosim.outcomes import EXIT_INTERRUPTED, EXIT_OK
 
 
@@ -106,7 +106,8 @@ def warning_lines(result: Any) -> list[str]:
 @app.command()
 def run(
     scenario: Path = typer.Argument(..., help="Scenario TOML file."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default reports/<name>)."),
+    out: Path | None = typer.Option(None, "--out", "-o", parser=path_option,
+                                     help="Output folder (default reports/<name>)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace cosim's output already in the folder."),
     no_report: bool = typer.Option(False, "--no-report", help="Skip the HTML report."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from cosim.cli import app, err_console, on_interrupt
+from cosim.cli import app, err_console, on_interrupt, path_option
 
 
 @app.command()
@@ -14,7 +14,8 @@ def sweep(
     sweep_file: Path = typer.Argument(..., help="Sweep TOML file (see cosim.campaign)."),
     workers: int | None = typer.Option(None, "--workers", "-j", help="Local worker processes (default: CPU count)."),
     dask: str | None = typer.Option(None, "--dask", help="Dask scheduler address, e.g. tcp://host:8786."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Sweep folder (default reports/sweeps/<name>)."),
+    out: Path | None = typer.Option(None, "--out", "-o", parser=path_option,
+                                     help="Sweep folder (default reports/sweeps/<name>)."),
     overwrite: bool = typer.Option(False, "--overwrite",
                                    help="Delete cosim's output in the folder first (default: resume this sweep)."),
     no_report: bool = typer.Option(False, "--no-report", help="Skip report.html."),

@@ -114,6 +114,7 @@ from cosim.flight.excitation import (
     multisine_harmonics,
     sine_burst,
 )
+from cosim.limits import SPEED_MAX_MPS, check_range
 from cosim.scenario import DEFAULT_FDM_RATE_HZ as FDM_HZ
 from cosim.scenario import MIN_FDM_RATE_HZ
 
@@ -587,8 +588,7 @@ def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_h
     known = available_aircraft(root)
     if aircraft not in known:
         raise InputError("aircraft", aircraft, f"must be a model folder under {root / 'aircraft'} (known: {known})")
-    if not (math.isfinite(speed_mps) and speed_mps > 0):
-        raise InputError("speed_mps", speed_mps, "must be a finite airspeed > 0 (m/s)")
+    check_range("speed_mps", speed_mps, 0.0, SPEED_MAX_MPS, "m/s (an airspeed)", low_open=True)
     if not (math.isfinite(fdm_rate_hz) and MIN_FDM_RATE_HZ <= fdm_rate_hz <= 2000.0):
         raise InputError("fdm_rate_hz", fdm_rate_hz, f"must be in [{MIN_FDM_RATE_HZ:g}, 2000] Hz")
     floor = flight["min_altitude_m"] + FLOOR_CLEARANCE_M  # the excitation moves the aircraft up and down a little

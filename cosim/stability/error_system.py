@@ -17,25 +17,20 @@ through the commutant of ``{D, A}`` (graph symmetries).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from cosim.errors import InputError
+from cosim.limits import GAIN_MAX, GAIN_MIN, check_range
 from cosim.network.topology import Topology
 
 
-def check_gains(alpha: float, gamma: float) -> tuple[float, float]:
-    """Validate the control gains (both must be finite and > 0; alpha = 0 leaves a graph unpinned)."""
-    for name, value in (("alpha", alpha), ("gamma", gamma)):
-        try:
-            ok = math.isfinite(float(value)) and float(value) > 0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise InputError(f"control.{name}", value, "must be a finite number > 0 (alpha > 0 pins every agent)")
-    return float(alpha), float(gamma)
+def check_gains(alpha: float, gamma: float, fields: tuple[str, str] = ("control.alpha", "control.gamma")
+                ) -> tuple[float, float]:
+    """Validate the control gains: each finite and in [GAIN_MIN, GAIN_MAX] (:mod:`cosim.limits`; alpha = 0
+    would leave a graph unpinned); an error names ``fields`` (the scenario's keys, or the CLI's options)."""
+    return (check_range(fields[0], alpha, GAIN_MIN, GAIN_MAX, "(1/s^2; alpha > 0 pins every agent)"),
+            check_range(fields[1], gamma, GAIN_MIN, GAIN_MAX, "(1/s)"))
 
 
 def error_system(topology: Topology, alpha: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:

@@ -294,7 +294,7 @@ def certify_topology(topology, alpha: float, gamma: float, rho: float, d: float 
     from cosim.stability.margin import consensus_rightmost_roots
 
     alpha, gamma = check_gains(alpha, gamma)
-    rho, d = _check_delay_class(rho, d)
+    rho, d = check_delay_class(rho, d)
     if not hasattr(topology, "adjacency"):
         raise InputError("topology", type(topology).__name__, "must be a cosim.network.topology.Topology")
     # without d: the loop at a nominal 0.5 s, from which each criterion's search for d* starts
@@ -323,22 +323,16 @@ def certify_topology(topology, alpha: float, gamma: float, rho: float, d: float 
     return _clean(out)
 
 
-def _check_delay_class(rho, d):
+def check_delay_class(rho, d, fields: tuple[str, str] = ("rho", "d")):
+    """``(rho, d)`` validated: rho in [0, 1), d (if given) in (0, DELAY_MAX_S] (:mod:`cosim.limits`)."""
     from cosim.errors import InputError
+    from cosim.limits import DELAY_MAX_S, check_range
 
-    try:
-        rho = float(rho)
-    except (TypeError, ValueError):
-        raise InputError("rho", rho, "the delay-rate bound must be a number in [0, 1)") from None
-    if not (math.isfinite(rho) and 0.0 <= rho < 1.0):
-        raise InputError("rho", rho, "the delay-rate bound must be in [0, 1)")
+    rho = check_range(fields[0], rho, 0.0, 1.0, "(the delay-rate bound; 1 excluded)")
+    if rho == 1.0:
+        raise InputError(fields[0], rho, "the delay-rate bound must be in [0, 1)")
     if d is not None:
-        try:
-            d = float(d)
-        except (TypeError, ValueError):
-            raise InputError("d", d, "the delay bound must be a number > 0 (s)") from None
-        if not (math.isfinite(d) and d > 0.0):
-            raise InputError("d", d, "the delay bound must be finite and > 0 (s)")
+        d = check_range(fields[1], d, 0.0, DELAY_MAX_S, "s (the delay bound)", low_open=True)
     return rho, d
 
 
