@@ -141,6 +141,12 @@ SCENARIO_CASES = [
     ("gamma-zero", REFERENCE, {"control.gamma": 0.0}, "control.gamma"),
     ("gamma-inf", REFERENCE, {"control.gamma": float("inf")}, "control.gamma"),
     ("alpha-1e300", REFERENCE, {"control.alpha": 1e300}, "control.alpha"),
+    # numbers are numbers: pydantic would read "1.5" as 1.5 and true as 1
+    ("alpha-text", REFERENCE, {"control.alpha": "1.5"}, "control.alpha"),
+    ("alpha-boolean", REFERENCE, {"control.alpha": True}, "control.alpha"),
+    ("count-boolean", REFERENCE, {"agents.count": True, "agents.formation": "line"}, "agents.count"),
+    ("seed-boolean", REFERENCE, {"seed": True}, "seed"),
+    ("delay-text", REFERENCE, {"delay.max_delay_s": "0.5"}, "delay.max_delay_s"),
     ("gamma-1e-300", REFERENCE, {"control.gamma": 1e-300}, "control.gamma"),
     ("law-unknown", REFERENCE, {"control.law": "fast"}, "control.law"),
     ("control-rate-zero", REFERENCE, {"control.control_rate_hz": 0.0}, "control.control_rate_hz"),
