@@ -397,7 +397,8 @@ def integration_rate_hz(scenario) -> float:
 
 
 def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: np.ndarray, delay,
-                  timeline=None, name: str = "pointmass", air: bool = True) -> tuple[Trajectory, Status]:
+                  timeline=None, name: str = "pointmass", air: bool = True,
+                  disturbance_mps2: np.ndarray | None = None) -> tuple[Trajectory, Status]:
     """Fly the scenario's loop on point-mass agents from ``(q_init, p_init)`` (``(n, 3)`` each, m and m/s).
 
     Parameters
@@ -422,6 +423,10 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         braking demand in a 14 deg crab becomes a full cross-track acceleration (paper_wind in steady wind:
         the point masses settled below 3 m at 88 s clipped in the air frame alone, at 61 s so; JSBSim at 45 s),
         and clipped only in the path frame it steepens a descent (:func:`clip_level`).
+    disturbance_mps2 : ndarray, optional
+        ``(steps + 1, n, 3)`` path-frame accelerations (along, cross, up; m/s^2) added to the realised ones at
+        each integration step (:func:`integration_rate_hz`), for studies of what the model does not carry
+        (``benchmarks/turbulence_disturbance_study.py``); None: none.
 
     Returns
     -------
@@ -472,7 +477,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         for k in range(steps + 1):
             t = k * dt
             speed, t_hat, e_chi, e_up = _path_frame(p if wind is None else p - wind(-q[:, 2]))
-            a_path = lags.realised()
+            a_path = lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k]
             acc = _ned(a_path, t_hat, e_chi, e_up)
             qm, pm = (q, p) if nav is None else nav.measure(k, t, q, p, bcast[k] or ctrl[k])  # what the law sees
             if bcast[k]:
@@ -501,7 +506,8 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 break
             lags.step(cmd)
             # trapezoid rule for p' = a with the realised acceleration after the step, in the current path frame
-            acc_next = _ned(lags.realised(), t_hat, e_chi, e_up)
+            a_next = lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k + 1]
+            acc_next = _ned(a_next, t_hat, e_chi, e_up)
             q = q + dt * p + 0.5 * dt * dt * acc
             p = p + 0.5 * dt * (acc + acc_next)
     except KeyboardInterrupt:

@@ -197,3 +197,35 @@ def test_the_induced_drag_of_a_load_factor_is_jsbsims_in_a_pull_up():
             predicted = -env.limits(np.array([speed]), np.array([n])).along_lo[0] * mass
             assert predicted == pytest.approx(truth, rel=0.01), (speed, n)
             assert truth - level > 0.05 * truth  # the load's drag is worth modelling
+
+
+def test_a_constant_disturbance_displaces_the_formation_by_the_laws_static_stiffness():
+    """A constant acceleration d added to the point masses (``disturbance_mps2``) is held off by the law alone:
+    at rest u + d = 0, so the formation errors settle at (L + alpha I)^-1 d along the track, whatever the
+    hold and the lead (the double integrators: no lag, no envelope)."""
+    from cosim.network.delay import make_delay
+    from cosim.pointmass import PointMassModel, fly_pointmass, integration_rate_hz
+    from cosim.scenario import scenario_from_dict
+
+    alpha, gamma = 0.7, 1.3
+    sc = scenario_from_dict({
+        "name": "disturbed", "duration_s": 60.0, "model": "reference",
+        "agents": {"count": 4, "formation": "line", "spacing_m": 40.0},
+        "topology": {"kind": "path"}, "control": {"alpha": alpha, "gamma": gamma},
+        "delay": {"kind": "none"}, "initial": {"kind": "box", "position_max_m": [0.0, 0.0, 0.0],
+                                               "velocity_min_mps": [0.0, 0.0, 0.0], "velocity_max_mps": [0.0] * 3},
+    })
+    q0, p0 = sc.initial_state()
+    steps = round(sc.duration_s * integration_rate_hz(sc))
+    d = np.array([0.3, -0.2, 0.0, 0.5])  # m/s^2 along the track, per agent
+    dist = np.zeros((steps + 1, 4, 3))
+    dist[:, :, 0] = d
+    delay = make_delay(sc.delay, sc.build_topology().adjacency, sc.rng("delay"))
+    traj, status = fly_pointmass(sc, PointMassModel(None, None), q0, p0, delay, name="reference", air=False,
+                                 disturbance_mps2=dist)
+    assert status.ok
+    q_ref, _, _ = sc.reference_state(traj.t[-1])
+    along_error = traj.q[-1, :, 0] - q_ref[0] - sc.offsets[:, 0]
+    lap = np.diag(sc.build_topology().adjacency.sum(axis=1)) - sc.build_topology().adjacency
+    np.testing.assert_allclose(along_error, np.linalg.solve(lap + alpha * np.eye(4), d), atol=1e-4)
+    assert np.abs(traj.q[-1, :, 1:] - q_ref[1:] - sc.offsets[:, 1:]).max() < 1e-6
