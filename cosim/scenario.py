@@ -38,34 +38,39 @@ from cosim import limits as lim
 from cosim.errors import InputError
 from cosim.network import topology as topo
 
-Pos = Annotated[float, Field(strict=True, gt=0)]
-# Numbers are numbers: strict fields refuse the text "1.5" and the booleans true / false that pydantic would
-# otherwise read as 1.5, 1 and 0 (an integer is still a float).
+Pos = Annotated[float, Field(gt=0)]
 # Bounded quantities (cosim.limits): far beyond any formation, well inside what the arithmetic survives.
-Gain = Annotated[float, Field(strict=True, ge=lim.GAIN_MIN, le=lim.GAIN_MAX)]
-Hz = Annotated[float, Field(strict=True, gt=0, le=lim.RATE_MAX_HZ)]
-Seconds = Annotated[float, Field(strict=True, ge=0, le=lim.TIME_MAX_S)]
-Duration = Annotated[float, Field(strict=True, gt=0, le=lim.TIME_MAX_S)]
-DelayS = Annotated[float, Field(strict=True, ge=0, le=lim.DELAY_MAX_S)]
-Distance = Annotated[float, Field(strict=True, gt=0, le=lim.POSITION_MAX_M)]
-Coordinate = Annotated[float, Field(strict=True, ge=-lim.POSITION_MAX_M, le=lim.POSITION_MAX_M)]
-Velocity = Annotated[float, Field(strict=True, ge=-lim.SPEED_MAX_MPS, le=lim.SPEED_MAX_MPS)]
-Speed = Annotated[float, Field(strict=True, gt=0, le=lim.SPEED_MAX_MPS)]
-Acceleration = Annotated[float, Field(strict=True, ge=-lim.ACCELERATION_MAX_MPS2, le=lim.ACCELERATION_MAX_MPS2)]
+Gain = Annotated[float, Field(ge=lim.GAIN_MIN, le=lim.GAIN_MAX)]
+Hz = Annotated[float, Field(gt=0, le=lim.RATE_MAX_HZ)]
+Seconds = Annotated[float, Field(ge=0, le=lim.TIME_MAX_S)]
+Duration = Annotated[float, Field(gt=0, le=lim.TIME_MAX_S)]
+DelayS = Annotated[float, Field(ge=0, le=lim.DELAY_MAX_S)]
+Distance = Annotated[float, Field(gt=0, le=lim.POSITION_MAX_M)]
+Coordinate = Annotated[float, Field(ge=-lim.POSITION_MAX_M, le=lim.POSITION_MAX_M)]
+Velocity = Annotated[float, Field(ge=-lim.SPEED_MAX_MPS, le=lim.SPEED_MAX_MPS)]
+Speed = Annotated[float, Field(gt=0, le=lim.SPEED_MAX_MPS)]
+Acceleration = Annotated[float, Field(ge=-lim.ACCELERATION_MAX_MPS2, le=lim.ACCELERATION_MAX_MPS2)]
 PositionVec = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 VelocityVec = Annotated[list[Velocity], Field(min_length=3, max_length=3)]
 AccelerationVec = Annotated[list[Acceleration], Field(min_length=3, max_length=3)]
+#: A tuple field of a strict section that also takes a list (TOML's arrays); its items stay strict.
+LAX_TUPLE = Field(strict=False)
+#: A link ``[i, j]`` between 0-based agents. With ``directed = false`` (the default) it names both
+#: directions i -> j and j -> i; with ``directed = true`` only sender i -> receiver j.
+Link = Annotated[tuple[int, int], LAX_TUPLE]
 #: A course (deg) about the reference's: one turn either way at most.
-CourseDeg = Annotated[float, Field(strict=True, ge=-360, le=360)]
+CourseDeg = Annotated[float, Field(ge=-360, le=360)]
 
 
 class _Section(BaseModel):
-    # No inf or nan anywhere (TOML has both literals): a duration of inf or a gain of nan is never meant.
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # No inf or nan anywhere (TOML has both literals): a duration of inf or a gain of nan is never meant. Strict:
+    # a value of the wrong type is refused, not converted (the text "1.5" or true for a number, 3.0 for a count;
+    # an integer is still a float); tuple fields (``LAX_TUPLE``) also take TOML's arrays.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 
 class AgentsConfig(_Section):
-    count: int = Field(strict=True, ge=1, le=1000)
+    count: int = Field(ge=1, le=1000)
     #: Formation offsets c_i, one ``[north, east, down]`` per agent (metres). Generated (and
     #: replaced) when ``formation`` is set.
     offsets_m: list[PositionVec]
@@ -136,12 +141,12 @@ def closest_pair(points: np.ndarray) -> tuple[int, int, float]:
 
 class TopologyConfig(_Section):
     kind: Literal["paper", "complete", "path", "star", "ring", "random", "edges", "adjacency"] = "paper"
-    probability: float | None = Field(strict=True, default=None, ge=0, le=1)
-    seed: int | None = Field(default=None, strict=True, ge=0)
-    edges: list[tuple[int, int]] | None = None
+    probability: float | None = Field(default=None, ge=0, le=1)
+    seed: int | None = Field(default=None, ge=0)
+    edges: list[Link] | None = None
     weights: list[Gain] | None = None
     #: kind = "adjacency": the full weighted matrix (symmetric, nonnegative, zero diagonal).
-    adjacency: list[list[Annotated[float, Field(strict=True, ge=0, le=lim.GAIN_MAX)]]] | None = None
+    adjacency: list[list[Annotated[float, Field(ge=0, le=lim.GAIN_MAX)]]] | None = None
     #: Scale every edge weight (the paper uses 1).
     weight: Gain = 1.0
 
@@ -200,9 +205,9 @@ class DelayConfig(_Section):
 
     kind: Literal["none", "constant", "sinusoidal", "random"] = "constant"
     #: d, the delay bound (s).
-    max_delay_s: Annotated[float, Field(strict=True, gt=0, le=lim.DELAY_MAX_S)] = 0.7
+    max_delay_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)] = 0.7
     #: rho, the bound on the delay rate (dimensionless, < 1).
-    max_rate: float = Field(strict=True, default=0.5, ge=0)
+    max_rate: float = Field(default=0.5, ge=0)
     #: constant: the delay (defaults to d).
     value_s: DelayS | None = None
     #: one independent realisation per directed link (else one tau(t) shared by all links).
@@ -242,8 +247,8 @@ class InitialConfig(_Section):
     position_max_m: PositionVec = [200.0, 200.0, 0.0]
     velocity_min_mps: VelocityVec = [0.0, 0.0, 0.0]
     velocity_max_mps: VelocityVec = [10.0, 10.0, 0.0]
-    speed_range_mps: tuple[Velocity, Velocity] = (18.0, 24.0)
-    course_range_deg: tuple[CourseDeg, CourseDeg] = (-20.0, 20.0)
+    speed_range_mps: Annotated[tuple[Velocity, Velocity], LAX_TUPLE] = (18.0, 24.0)
+    course_range_deg: Annotated[tuple[CourseDeg, CourseDeg], LAX_TUPLE] = (-20.0, 20.0)
     #: The state before t = 0, seen through the delays in both runs: ``moving``: straight unaccelerated
     #: flight, q(s) = q(0) + p(0) s, p(s) = p(0) (aircraft already flying; a formation started in its slots
     #: at p0 stays there); ``constant``: q(s) = q(0), p(s) = p(0) (the paper's DDE convention; with the
@@ -273,7 +278,7 @@ class NetworkConfig(_Section):
     #: ``ideal``: neighbour state at exactly t - tau(t) (the DDE); ``packet``: discrete messages.
     semantics: Literal["ideal", "packet"] = "ideal"
     broadcast_rate_hz: Hz = 20.0
-    loss_probability: float = Field(strict=True, default=0.0, ge=0, lt=1)
+    loss_probability: float = Field(default=0.0, ge=0, lt=1)
     #: A receiver drops a neighbour from its law while the newest message it holds from it is older than
     #: this (s), and takes it back when a fresher one arrives: how a lost UAV or a link outage re-forms
     #: on the remaining graph. ``None``: d + the largest jitter + (k + 1) / broadcast_rate_hz with
@@ -282,7 +287,7 @@ class NetworkConfig(_Section):
     #: The most consecutive messages a link may lose at random: the certificates' effective delay bound
     #: assumes it (:func:`cosim.network.faults.effective_delay_bound_s`), and the channel enforces it (after k
     #: losses in a row the next message is delivered); ``None``: no cap, no such assumption.
-    max_consecutive_losses: int | None = Field(strict=True, default=None, ge=0)
+    max_consecutive_losses: int | None = Field(default=None, ge=0)
 
     @model_validator(mode="after")
     def _losses_consistent(self) -> NetworkConfig:
@@ -293,11 +298,8 @@ class NetworkConfig(_Section):
 
 
 # ----- the network's fault timeline (cosim.network.faults) -----------------------------------------
-#: A link ``[i, j]`` between 0-based agents. With ``directed = false`` (the default) it names both
-#: directions i -> j and j -> i; with ``directed = true`` only sender i -> receiver j.
-Link = tuple[int, int]
 #: Sensor noise and bias standard deviations (units per sensor; at most a million of them).
-SensorStd = Annotated[float, Field(strict=True, ge=0, le=1e6)]
+SensorStd = Annotated[float, Field(ge=0, le=1e6)]
 
 
 class _Fault(_Section):
@@ -309,7 +311,7 @@ class UavLossFault(_Fault):
     """UAV ``agent`` is lost at ``time_s``: it sends nothing from then on, and hears nothing."""
 
     kind: Literal["uav_loss"]
-    agent: int = Field(strict=True, ge=0)
+    agent: int = Field(ge=0)
 
 
 class LinkDownFault(_Fault):
@@ -333,11 +335,11 @@ class BurstLossFault(_Fault):
     kind: Literal["burst_loss"]
     #: ``None``: to the end of the run.
     end_s: Seconds | None = None
-    mean_burst_length: float = Field(strict=True, ge=1)
-    loss_rate: float | None = Field(strict=True, default=None, gt=0, lt=1)
-    p_good_to_bad: float | None = Field(strict=True, default=None, gt=0, le=1)
-    loss_in_bad: float = Field(strict=True, default=1.0, gt=0, le=1)
-    loss_in_good: float = Field(strict=True, default=0.0, ge=0, lt=1)
+    mean_burst_length: float = Field(ge=1)
+    loss_rate: float | None = Field(default=None, gt=0, lt=1)
+    p_good_to_bad: float | None = Field(default=None, gt=0, le=1)
+    loss_in_bad: float = Field(default=1.0, gt=0, le=1)
+    loss_in_good: float = Field(default=0.0, ge=0, lt=1)
     #: Restrict the fault to these links (``None``: every link).
     links: list[Link] | None = None
     directed: bool = False
@@ -394,10 +396,10 @@ class JitterFault(_Fault):
     kind: Literal["jitter"]
     end_s: Seconds | None = None
     distribution: Literal["uniform", "truncated_normal"] = "uniform"
-    max_s: Annotated[float, Field(strict=True, gt=0, le=lim.DELAY_MAX_S)]
+    max_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)]
     min_s: DelayS = 0.0
-    mean_s: Annotated[float, Field(strict=True, ge=-lim.DELAY_MAX_S, le=lim.DELAY_MAX_S)] | None = None
-    std_s: Annotated[float, Field(strict=True, gt=0, le=lim.DELAY_MAX_S)] | None = None
+    mean_s: Annotated[float, Field(ge=-lim.DELAY_MAX_S, le=lim.DELAY_MAX_S)] | None = None
+    std_s: Annotated[float, Field(gt=0, le=lim.DELAY_MAX_S)] | None = None
     links: list[Link] | None = None
     directed: bool = False
 
@@ -436,17 +438,17 @@ MIN_FDM_RATE_HZ = 120.0
 
 class FlightConfig(_Section):
     #: JSBSim rate (Hz); the inner loops (the model's JSBSim autopilot) run at this rate.
-    fdm_rate_hz: float = Field(default=DEFAULT_FDM_RATE_HZ, strict=True)
-    origin_latitude_deg: float = Field(strict=True, default=47.0, ge=-89, le=89)
-    origin_longitude_deg: float = Field(strict=True, default=8.0, ge=-180, le=180)
+    fdm_rate_hz: float = DEFAULT_FDM_RATE_HZ
+    origin_latitude_deg: float = Field(default=47.0, ge=-89, le=89)
+    origin_longitude_deg: float = Field(default=8.0, ge=-180, le=180)
     #: Stop a run below this altitude (m above sea level).
     min_altitude_m: Coordinate = 50.0
     #: Reject initial states or offsets that put two UAVs closer than this (m).
-    safety_distance_m: float = Field(strict=True, default=10.0, ge=0, le=lim.POSITION_MAX_M)
-    max_bank_deg: float = Field(strict=True, default=35.0, gt=0, lt=80)
+    safety_distance_m: float = Field(default=10.0, ge=0, le=lim.POSITION_MAX_M)
+    max_bank_deg: float = Field(default=35.0, gt=0, lt=80)
     #: The lift envelope (g): above 1 g to turn, below it to descend.
-    max_load_factor: float = Field(strict=True, default=2.0, gt=1, le=20)
-    min_load_factor: float = Field(strict=True, default=0.3, ge=0, lt=1)
+    max_load_factor: float = Field(default=2.0, gt=1, le=20)
+    min_load_factor: float = Field(default=0.3, ge=0, lt=1)
     #: Guidance speed envelope (m/s): the law may not decelerate below / accelerate above these.
     #: ``None``: floor 1.1 x the 1-g stall speed, no ceiling (thrust-limited).
     min_speed_mps: Speed | None = None
@@ -454,11 +456,11 @@ class FlightConfig(_Section):
     #: Inner-loop lag compensation (s): the law sees the own state predicted this far ahead,
     #: qbar + tau pbar and pbar + tau (a - u0) with the measured acceleration a (a lead that cancels a
     #: first-order guidance/autopilot lag of tau; see cosim/coordinator.py). 0 disables it.
-    lag_compensation_s: float = Field(strict=True, default=0.1, ge=0, le=1)
+    lag_compensation_s: float = Field(default=0.1, ge=0, le=1)
     #: Worker processes that step the fleet, each a shard of the aircraft in lockstep with the loop
     #: (cosim/flight/shards.py); 1: every aircraft in this process. Unset: one per core for fleets of at least
     #: cosim.flight.shards.SHARD_MIN_FLEET aircraft (measured), else 1. Results are bit-identical either way.
-    workers: int | None = Field(strict=True, default=None, ge=1, le=256)
+    workers: int | None = Field(default=None, ge=1, le=256)
 
     @field_validator("fdm_rate_hz")
     @classmethod
@@ -479,7 +481,7 @@ class ShearConfig(_Section):
     #: Height above ground (m) at which ``environment.wind_ned_mps`` holds (10 m: the meteorological standard).
     reference_height_m: Distance = 10.0
     #: Power-law (Hellmann) exponent: 1/7 over open terrain, about 0.1 over water, 0.25-0.4 over towns.
-    exponent: float = Field(strict=True, default=1.0 / 7.0, gt=0, lt=1)
+    exponent: float = Field(default=1.0 / 7.0, gt=0, lt=1)
     #: Roughness length z0 (m) of the logarithmic profile: 0.0002 water, 0.03 open terrain, 1 towns.
     roughness_m: Distance = 0.03
 
@@ -502,7 +504,7 @@ class GustConfig(_Section):
     #: A, the peak gust velocity (m/s, NED: the direction the air moves towards).
     amplitude_ned_mps: VelocityVec
     #: The UAVs that fly through it (0-based); None: every UAV.
-    agents: list[Annotated[int, Field(strict=True, ge=0)]] | None = None
+    agents: list[Annotated[int, Field(ge=0)]] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> GustConfig:
@@ -560,13 +562,13 @@ class GnssConfig(_Section):
     #: Fixes per second.
     rate_hz: Hz = 10.0
     #: Standard deviation of each fix's white error per axis: position (m), velocity (m/s).
-    position_noise_m: Annotated[float, Field(strict=True, ge=0, le=lim.POSITION_MAX_M)] = 0.0
-    velocity_noise_mps: Annotated[float, Field(strict=True, ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
+    position_noise_m: Annotated[float, Field(ge=0, le=lim.POSITION_MAX_M)] = 0.0
+    velocity_noise_mps: Annotated[float, Field(ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
     #: Standard deviation of each UAV's constant error per axis, drawn once: position (m), velocity (m/s).
-    position_bias_m: Annotated[float, Field(strict=True, ge=0, le=lim.POSITION_MAX_M)] = 0.0
-    velocity_bias_mps: Annotated[float, Field(strict=True, ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
+    position_bias_m: Annotated[float, Field(ge=0, le=lim.POSITION_MAX_M)] = 0.0
+    velocity_bias_mps: Annotated[float, Field(ge=0, le=lim.SPEED_MAX_MPS)] = 0.0
     #: Age of a fix when it becomes usable (s).
-    latency_s: float = Field(strict=True, default=0.0, ge=0, le=5)
+    latency_s: float = Field(default=0.0, ge=0, le=5)
     #: Propagate the newest fix to the current time with its velocity (a minimal navigation filter); false:
     #: hold it as it is.
     extrapolate: bool = True
@@ -583,7 +585,7 @@ class InnerSensorConfig(_Section):
 class AirspeedSensorConfig(InnerSensorConfig):
     """The pitot-static airspeed (m/s): noise, bias and a first-order lag (s; 0: none)."""
 
-    lag_s: float = Field(strict=True, default=0.0, ge=0, le=5)
+    lag_s: float = Field(default=0.0, ge=0, le=5)
 
 
 class SensorsConfig(_Section):
@@ -644,7 +646,7 @@ def check_environment(sc: Scenario) -> None:
 
 class IntegrationConfig(_Section):
     #: Fixed step of the reference (ideal) simulation (s).
-    dt_s: Annotated[float, Field(strict=True, gt=0, le=1)] = 0.01
+    dt_s: Annotated[float, Field(gt=0, le=1)] = 0.01
     #: Rate of the saved time series (Hz); both models are sampled on the same grid.
     output_rate_hz: Hz = 20.0
 
@@ -673,9 +675,9 @@ class MonitorsConfig(_Section):
     #: windows, or 5 % growth in each of ``divergence_windows`` windows; and the envelope above
     #: ``divergence_factor`` x max(initial error, tolerance).
     divergence_window_s: Duration = 15.0
-    divergence_growth: float = Field(strict=True, default=2.0, gt=1)
-    divergence_windows: int = Field(strict=True, default=4, ge=2)
-    divergence_factor: float = Field(strict=True, default=3.0, ge=1)
+    divergence_growth: float = Field(default=2.0, gt=1)
+    divergence_windows: int = Field(default=4, ge=2)
+    divergence_factor: float = Field(default=3.0, ge=1)
     #: Speed (m/s) and altitude (m) beyond which a flown model diverged; None: twice the fastest initial or
     #: reference speed (cosim.monitors.OVERSPEED_FACTOR), and 1000 m above the highest start.
     max_speed_mps: Speed | None = None
@@ -683,7 +685,7 @@ class MonitorsConfig(_Section):
     #: The final window (s; at least a quarter of the run) over which saturation and oscillation are judged.
     final_window_s: Duration = 20.0
     #: Share of the final window at a limit or stop that counts as sustained saturation.
-    saturation_share: float = Field(strict=True, default=0.5, gt=0, le=1)
+    saturation_share: float = Field(default=0.5, gt=0, le=1)
     #: Peak-to-peak bank oscillation (deg) that counts as a limit cycle.
     oscillation_bank_deg: Pos = 10.0
     #: Peak-to-peak load-factor oscillation (g) that counts as a pitch limit cycle (if periodic, cosim.monitors).
@@ -695,7 +697,7 @@ class CertificateConfig(_Section):
     report all use these)."""
 
     #: Time budget per criterion (s): an LMI predicted to take longer is reported ``skipped``.
-    budget_s: float = Field(strict=True, default=60.0, gt=0, le=86400)
+    budget_s: float = Field(default=60.0, gt=0, le=86400)
     #: Criteria to run (default all): paper, delay_independent, jensen, wirtinger, small_gain.
     criteria: list[Literal["paper", "delay_independent", "jensen", "wirtinger", "small_gain"]] | None = None
     #: Search each criterion's largest certified delay bound d* (one bisection of LMI solves per loop; the
@@ -726,7 +728,7 @@ class Scenario(_Section):
 
     name: str = "scenario"
     description: str = ""
-    seed: int = Field(default=0, strict=True, ge=0)
+    seed: int = Field(default=0, ge=0)
     duration_s: Duration = 60.0
     #: ``reference``: ideal model only; ``both``: JSBSim co-simulation and its reference run.
     model: Literal["reference", "both"] = "both"
