@@ -32,15 +32,16 @@ ACCELERATION_MAX_MPS2 = 1e3
 RATE_MAX_HZ = 1e5
 
 
-def check_range(field: str, value: Any, low: float, high: float, unit: str, *, low_open: bool = False) -> float:
-    """``value`` as a float if it is finite and in [low, high] (or (low, high] with ``low_open``), else an
-    :class:`InputError` on ``field`` that gives the range in ``unit``."""
+def check_range(field: str, value: Any, low: float, high: float, unit: str, *, low_open: bool = False,
+                high_open: bool = False) -> float:
+    """``value`` as a float if it is finite and in [low, high] (either end left out with ``low_open`` or
+    ``high_open``), else an :class:`InputError` on ``field`` that gives the range in ``unit``."""
     try:
         x = float(value)
     except (TypeError, ValueError):
         x = math.nan
-    inside = math.isfinite(x) and (x > low if low_open else x >= low) and x <= high
+    inside = math.isfinite(x) and (x > low if low_open else x >= low) and (x < high if high_open else x <= high)
     if not inside:
-        left = "(" if low_open else "["
-        raise InputError(field, value, f"must be a finite number in {left}{low:g}, {high:g}] {unit}".rstrip())
+        span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise InputError(field, value, f"must be a finite number in {span} {unit}".rstrip())
     return x

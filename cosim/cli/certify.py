@@ -152,9 +152,10 @@ def certify(
 ) -> None:
     """Certify the delayed formation loop: every LMI criterion, the small-gain certificate, the exact margin."""
     from cosim.errors import InputError
+    from cosim.limits import check_range
 
-    if budget is not None and (budget < 0 or not math.isfinite(budget)):
-        raise InputError("--budget", budget, "must be a finite number of seconds >= 0 (0 = no limit)")
+    if budget is not None:
+        check_range("--budget", budget, 0.0, math.inf, "s (0 = no limit)")
     modes = sum([scenario is not None, topology is not None, paper_table_])
     if modes != 1:
         raise InputError(
@@ -301,16 +302,14 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
     identified response per axis (:mod:`cosim.flight.identify`, cached) and the lead ``lead_s``; with
     ``control_rate_hz`` > 0 also ``aircraft_margin_sampled_s``, that of the law sampled and held at that rate
     with an ideal network (:mod:`cosim.stability.sampled`)."""
-    from cosim.errors import InputError
     from cosim.flight.identify import identify
+    from cosim.limits import RATE_MAX_HZ, check_range
     from cosim.pointmass import aircraft_lags
     from cosim.stability import LoopDescription, loop_margin
     from cosim.stability.sampled import sampled_margin
 
-    if not (math.isfinite(lead_s) and 0 <= lead_s <= 1):
-        raise InputError("--lead", lead_s, "must be in [0, 1] s")
-    if not (math.isfinite(control_rate_hz) and control_rate_hz >= 0):
-        raise InputError("--control-rate", control_rate_hz, "must be >= 0 Hz (0: the continuous-time law only)")
+    check_range("--lead", lead_s, 0.0, 1.0, "s")
+    check_range("--control-rate", control_rate_hz, 0.0, RATE_MAX_HZ, "Hz (0: the continuous-time law only)")
     with options_named({"aircraft": "--aircraft", "speed_mps": "--speed", "altitude_m": "--altitude"}):
         resp = identify(aircraft, speed_mps, altitude_m)
     loop = LoopDescription(top, alpha, gamma, lags=aircraft_lags(resp), lead_s=lead_s,

@@ -589,12 +589,9 @@ def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_h
     if aircraft not in known:
         raise InputError("aircraft", aircraft, f"must be a model folder under {root / 'aircraft'} (known: {known})")
     check_range("speed_mps", speed_mps, 0.0, SPEED_MAX_MPS, "m/s (an airspeed)", low_open=True)
-    if not (math.isfinite(fdm_rate_hz) and MIN_FDM_RATE_HZ <= fdm_rate_hz <= 2000.0):
-        raise InputError("fdm_rate_hz", fdm_rate_hz, f"must be in [{MIN_FDM_RATE_HZ:g}, 2000] Hz")
+    check_range("fdm_rate_hz", fdm_rate_hz, MIN_FDM_RATE_HZ, 2000.0, "Hz")
     floor = flight["min_altitude_m"] + FLOOR_CLEARANCE_M  # the excitation moves the aircraft up and down a little
-    if not (math.isfinite(altitude_m) and floor <= altitude_m <= 20000.0):
-        raise InputError("altitude_m", altitude_m, f"must be in [{floor:g}, 20000] m "
-                         f"({FLOOR_CLEARANCE_M:g} m above flight.min_altitude_m)")
+    check_range("altitude_m", altitude_m, floor, 20000.0, f"m ({FLOOR_CLEARANCE_M:g} m above flight.min_altitude_m)")
 
 
 def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float = 300.0, *,

@@ -325,12 +325,9 @@ def certify_topology(topology, alpha: float, gamma: float, rho: float, d: float 
 
 def check_delay_class(rho, d, fields: tuple[str, str] = ("rho", "d")):
     """``(rho, d)`` validated: rho in [0, 1), d (if given) in (0, DELAY_MAX_S] (:mod:`cosim.limits`)."""
-    from cosim.errors import InputError
     from cosim.limits import DELAY_MAX_S, check_range
 
-    rho = check_range(fields[0], rho, 0.0, 1.0, "(the delay-rate bound; 1 excluded)")
-    if rho == 1.0:
-        raise InputError(fields[0], rho, "the delay-rate bound must be in [0, 1)")
+    rho = check_range(fields[0], rho, 0.0, 1.0, "(the delay-rate bound)", high_open=True)
     if d is not None:
         d = check_range(fields[1], d, 0.0, DELAY_MAX_S, "s (the delay bound)", low_open=True)
     return rho, d
