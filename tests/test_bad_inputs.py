@@ -364,6 +364,7 @@ CLI_CASES = [
     ("design-d-1e300", ["design", "-t", "ring:3", "--d", "1e300"], "--d"),
     ("design-write-a-folder", ["design", str(PAPER_IDEAL), "--write", str(ROOT / "scenarios")], "--write"),
     ("run-out-empty", ["run", str(PAPER_IDEAL), "--out", ""], "--out"),
+    ("run-out-forgotten", ["run", str(PAPER_IDEAL), "-o", "--no-progress"], "--out"),
     ("run-out-name-too-long", ["run", str(PAPER_IDEAL), "--out", "{out}/" + "b" * 300], "--out"),
     ("report-missing-argument", ["report"], "Missing argument"),
     ("report-no-folder", ["report", "/nonexistent/run"], "RUN_DIR"),

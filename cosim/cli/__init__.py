@@ -45,10 +45,15 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 
 def path_option(value: str) -> Path:
-    """The parser of the commands' path options: an empty string is refused (a usage error, exit 2) rather than
-    read as the current folder, as ``Path("")`` would be; ``.`` still names it."""
-    if not str(value).strip():
+    """The parser of the commands' path options (a usage error, exit 2, for what cannot be meant): an empty
+    string, which ``Path("")`` would read as the current folder (``.`` still names it), and a value that looks
+    like an option (``-o --no-progress``: the path was forgotten; ``./-name`` still names such a folder)."""
+    text = str(value)
+    if not text.strip():
         raise typer.BadParameter("got ''; must name a path (. for the current folder)")
+    if text.startswith("-"):
+        raise typer.BadParameter(f"got {text!r}, an option, not a path: give the path first (./{text} for a "
+                                 "name that starts with '-')")
     return Path(value)
 
 
