@@ -15,7 +15,9 @@ aircraft adds, and nothing else (issue #9):
   normal plane the bank limit keeping the vertical part and the load-factor range, which couples turning and
   height keeping near the stall margin;
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
-  (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x;
+  (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x; and where a surface reaches its stop
+  in large manoeuvres (the aileron in a bank reversal), its **authority** (:mod:`cosim.flight.authority`),
+  which slows a reversal past the limit to the rate the aircraft achieves, scheduled on airspeed;
 * the law's **sample-and-hold** at ``control.control_rate_hz``, the **lag compensation** of the own state
   (``flight.lag_compensation_s``, fed with the realised acceleration), and the **same network**: the very
   channel semantics, the same delay realisation (one delay process object) and the same seeded losses and
@@ -41,9 +43,9 @@ from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
-import scipy.linalg
 
 from cosim.control.guidance import clip_level_box, flight_angles, path_axes
+from cosim.flight.authority import LINEAR, SurfaceAuthority
 from cosim.flight.units import G0
 from cosim.results import Status, Trajectory
 
@@ -180,12 +182,14 @@ def fit_drag_polar(speeds_mps: np.ndarray, drag_per_mass_mps2: np.ndarray) -> tu
 
 @dataclass(frozen=True)
 class PointMassModel:
-    """What the point-mass agents carry: per-axis lags (``None``: the command is realised at once) and an
-    envelope (``None``: no limit); ``label`` names the variant."""
+    """What the point-mass agents carry: per-axis lags (``None``: the command is realised at once), an
+    envelope (``None``: no limit) and, per axis, the surface authority that limits a lag in large manoeuvres
+    (:mod:`cosim.flight.authority`; ``None`` or a missing axis: linear); ``label`` names the variant."""
 
     lags: dict[str, Any] | None
     envelope: PointMassEnvelope | None
     label: str = "point mass"
+    authority: dict[str, SurfaceAuthority] | None = None
 
     @classmethod
     def from_identification(cls, response, scenario, lag: bool = True, envelope: bool = True) -> PointMassModel:
@@ -194,7 +198,9 @@ class PointMassModel:
         lags = aircraft_lags(response) if lag else None
         env = PointMassEnvelope.from_identification(response, scenario) if envelope else None
         parts = [p for p, on in (("envelope", envelope), ("lag", lag)) if on]
-        return cls(lags, env, "point mass with " + (" and ".join(parts) if parts else "nothing"))
+        authority = {axis: resp.surface_authority for axis, resp in response.axes.items()
+                     if resp.surface_authority is not None} if lag else {}
+        return cls(lags, env, "point mass with " + (" and ".join(parts) if parts else "nothing"), authority or None)
 
 
 def aircraft_lags(response) -> dict[str, Any]:
@@ -219,9 +225,15 @@ def variants(model: PointMassModel) -> dict[str, PointMassModel]:
 
 
 class _Lags:
-    """The per-axis lag states of every agent, stepped exactly with the command held over a step."""
+    """The per-axis lag states of every agent, stepped exactly with the command held over a step.
 
-    def __init__(self, lags: dict[str, Any] | None, n: int, dt: float):
+    An axis with a surface authority (:class:`cosim.flight.authority.SurfaceAuthority`) is stepped in one of
+    two modes per agent, chosen at each step's start: the identified response, or its last state driven at
+    the surface's limit (:class:`cosim.flight.authority.LimitedStep`).
+    """
+
+    def __init__(self, lags: dict[str, Any] | None, n: int, dt: float,
+                 authority: dict[str, SurfaceAuthority] | None = None):
         self.n = n
         self.axes = []
         for k, axis in enumerate(AXES):
@@ -229,13 +241,10 @@ class _Lags:
             if lag is None:
                 self.axes.append(None)
                 continue
-            r = lag.order
-            big = np.zeros((r + 1, r + 1))
-            big[:r, :r], big[:r, r] = lag.a, lag.b
-            e = scipy.linalg.expm(big * dt)
-            delay_steps = round(lag.dead_time_s / dt)
-            self.axes.append({"k": k, "phi": e[:r, :r], "gam": e[:r, r], "c": lag.c, "x": np.zeros((n, r)),
-                              "delay": delay_steps})
+            limit = None if authority is None else authority.get(axis)
+            step = (limit or LINEAR).stepper(lag.a, lag.b, dt)
+            self.axes.append({"k": k, "step": step, "c": lag.c, "x": np.zeros((n, lag.order)),
+                              "delay": round(lag.dead_time_s / dt)})
         self.depth = 1 + max((ax["delay"] for ax in self.axes if ax is not None), default=0)
         # commanded path-frame accelerations: a ring buffer, the newest at ``head``, the one d steps old at
         # (head + d) % depth (a roll of the whole queue every step cost a fifth of the flight)
@@ -250,14 +259,15 @@ class _Lags:
                 out[:, ax["k"]] = ax["x"] @ ax["c"]
         return out
 
-    def step(self, command: np.ndarray) -> None:
-        """Advance one step with ``command`` ``(n, 3)`` held over it."""
+    def step(self, command: np.ndarray, speed_mps: np.ndarray) -> None:
+        """Advance one step with ``command`` ``(n, 3)`` held over it, at the airspeeds ``speed_mps`` ``(n,)`` (which
+        schedule the surface authorities)."""
         self.head = (self.head - 1) % self.depth
         self.queue[self.head] = command
         for ax in self.axes:
             if ax is not None:
                 u = self.queue[(self.head + ax["delay"]) % self.depth, :, ax["k"]]
-                ax["x"] = ax["x"] @ ax["phi"].T + u[:, None] * ax["gam"][None, :]
+                ax["x"] = ax["step"](ax["x"], u, speed_mps)
 
 
 def _path_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -466,7 +476,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     rec = _Recording(t_out, n)
     q = np.asarray(q_init, dtype=float).copy()
     p = np.asarray(p_init, dtype=float).copy()
-    lags = _Lags(model.lags, n, dt)  # at rest: trimmed straight flight realises no acceleration
+    lags = _Lags(model.lags, n, dt, model.authority)  # at rest: trimmed straight flight realises no acceleration
     u = np.zeros((n, 3))
     status = Status("completed", time_s=float(sc.duration_s))
     wind = MeanWind(sc.environment) if air else None
@@ -504,7 +514,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                     break
             if k == steps:
                 break
-            lags.step(cmd)
+            lags.step(cmd, speed)
             # trapezoid rule for p' = a with the realised acceleration after the step, in the current path frame
             a_next = lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k + 1]
             acc_next = _ned(a_next, t_hat, e_chi, e_up)

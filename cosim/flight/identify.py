@@ -80,6 +80,16 @@ times beyond the box (the box is not all reachable: at 20 m/s only 2.2 of the 3.
 per axis the frequency above which a sinusoidal command of half the box hits a surface stop (stepped
 sines, octave scan from 2 rad/s then bisection to 10 %; cross-track 4.2 rad/s at 3.4 m/s^2 at 20 m/s).
 
+Surface authority (:mod:`cosim.flight.authority`): on every axis whose surfaces reach a stop within half the
+box (the bandwidth test; the Aerosonde's cross-track axis), square-wave reversals of the command at 0.3 and
+0.9 of the box, 2 s a side, fit the limit of the aileron's share of the response (d, L) with the linear
+response fixed, and faster reversals at 0.6 of the box validate it; it is kept when it passes the selection
+rule there. At 20 m/s: d = 10.2 1/s, L = 204 m/s^4 (a rate limit of 20 m/s^3 of cross-track acceleration,
+about 120 deg/s of bank), validation VAF 0.825 linear, 0.991 with the limit. The roll authority changes with
+speed, so it is measured again at :data:`AUTHORITY_SPEEDS` airspeeds across the speed envelope (the
+condition's linear response still fixed, as the point-mass model flies it at every speed) and scheduled on
+airspeed.
+
 Results are cached as JSON under ``$COSIM_CACHE_DIR/identify`` (default ``~/.cache/cosim``), keyed by a
 hash of everything that changes them (:func:`cache_key`).
 """
@@ -122,8 +132,9 @@ from cosim.scenario import MIN_FDM_RATE_HZ
 #: identification should not pay for importing the co-simulation).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: Bump when the method changes (signals, fit, selection, envelope): cached results are then recomputed.
-IDENTIFY_VERSION = 4  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
-# 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps)
+IDENTIFY_VERSION = 5  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
+# 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps); 5: surface authority
+# (cosim.flight.authority)
 
 #: Nominal excitation amplitudes (m/s^2) and their cap as a fraction of the smaller side of the box.
 AMPLITUDE_MPS2 = {"along": 0.3, "cross": 0.5, "vertical": 0.5}
@@ -139,6 +150,9 @@ BANDWIDTH_RESOLUTION = 1.1
 #: Realised limits: command this multiple of the box for PULSE_S; average the last AVERAGE_S.
 BEYOND_FACTOR, BEYOND_PULSE_S, BEYOND_AVERAGE_S = 3.0, 1.5, 0.5
 TOP_SPEED_MAX_MPS, TOP_SPEED_RESOLUTION_MPS = 100.0, 0.05
+#: Surface authority: measured at this many airspeeds spread over the speed envelope (this far inside its
+#: ends), and at the condition's speed.
+AUTHORITY_SPEEDS, AUTHORITY_SPEED_INSET_MPS = 3, 0.5
 
 
 # ----------------------------------------------------------------------------------------------
@@ -169,6 +183,10 @@ class AxisResponse:
         Variance accounted for on the fit (multisine) and validation (pulse) data.
     alternatives:
         Every fitted model by kind: ``{"params": {...}, "vaf_fit", "vaf_validation", "at_bound"}``.
+    authority:
+        The surface authority measured on flown reversals (:mod:`cosim.flight.authority`;
+        :meth:`cosim.flight.authority.AuthorityFit.to_dict`), or None where no surface reaches its stop within
+        half the box (the bandwidth test) or the reversals could not be flown.
     """
 
     axis: str
@@ -182,6 +200,18 @@ class AxisResponse:
     vaf_fit: float
     vaf_validation: float
     alternatives: dict = field(default_factory=dict)
+    authority: dict | None = None
+
+    @property
+    def surface_authority(self):
+        """The :class:`cosim.flight.authority.SurfaceAuthority` the point-mass model flies, or None (none measured,
+        or it did not pass the selection rule on the validation reversals)."""
+        from cosim.flight.authority import SurfaceAuthority
+
+        a = self.authority
+        if not (a and a.get("selected")):
+            return None
+        return SurfaceAuthority(a["damping_per_s_at"], a["limit_at"], a["speeds_mps"])
 
     @property
     def params(self) -> dict[str, float]:
@@ -222,7 +252,8 @@ class AxisResponse:
         return text
 
     def alternative(self, kind: str) -> AxisResponse:
-        """The fitted model ``kind`` of :attr:`alternatives` as an :class:`AxisResponse` (any kind fitted)."""
+        """The fitted model ``kind`` of :attr:`alternatives` as an :class:`AxisResponse` (any kind fitted; without
+        the authority, which is fitted with the selected model)."""
         if kind not in self.alternatives:
             raise InputError("kind", kind, f"one of the fitted models {sorted(self.alternatives)}")
         alt = self.alternatives[kind]
@@ -542,6 +573,55 @@ def bandwidth_rad_s(cond: Condition, axis: str, amplitude_mps2: float) -> float 
     return math.sqrt(lo * hi)
 
 
+def _authority_at(cond: Condition, response: AxisResponse) -> dict | None:
+    """One speed of :func:`measure_authority`: reversals flown at :data:`cosim.flight.authority.FIT_FRACTIONS`
+    of the smaller side of the axis's box at ``cond``, validated on faster ones, fitted with ``response``
+    fixed; None when a flight fails (stall, floor)."""
+    from cosim.flight import authority as auth
+
+    lo, hi = acceleration_box(cond)[response.axis]
+    side = min(-lo, hi)
+    j = AXIS_INDEX[response.axis]
+    try:
+        records = [cond.fly(response.axis, f * side * auth.reversal_signal(auth.REVERSAL_HOLDS_S, cond.dt_s))
+                   for f in auth.FIT_FRACTIONS]
+        val = auth.VALIDATION_FRACTION * side
+        check = cond.fly(response.axis, val * auth.reversal_signal(auth.VALIDATION_HOLDS_S, cond.dt_s))
+    except (FlightSetupError, InputError):
+        return None
+    fit = auth.fit_authority(response, [(r.command[:, j], r.realised[:, j]) for r in records],
+                             (check.command[:, j], check.realised[:, j]), cond.dt_s,
+                             tuple(f * side for f in auth.FIT_FRACTIONS), val)
+    return fit.to_dict()
+
+
+def measure_authority(cond: Condition, response: AxisResponse, envelope: Envelope) -> dict | None:
+    """The axis's surface authority (:mod:`cosim.flight.authority`) at the condition's speed and at
+    :data:`AUTHORITY_SPEEDS` airspeeds across the speed envelope, each fitted with the condition's response
+    fixed (the one the point-mass model flies at every speed); None when it cannot be flown at the condition's
+    speed. ``selected``: it passes the selection rule on the validation reversals at the condition's speed."""
+    from cosim.flight import authority as auth
+
+    speeds = np.linspace(envelope.min_speed_mps + AUTHORITY_SPEED_INSET_MPS,
+                         envelope.max_speed_mps - AUTHORITY_SPEED_INSET_MPS, AUTHORITY_SPEEDS)
+    speeds = np.unique(np.append(speeds[(speeds > 0) & (np.abs(speeds - cond.speed_mps) > 0.5)], cond.speed_mps))
+    fits = {}
+    for v in speeds:
+        at = cond if v == cond.speed_mps else Condition(cond.aircraft, float(v), cond.altitude_m, cond.flight,
+                                                       cond.flight["fdm_rate_hz"], cond.root)
+        fit = _authority_at(at, response)
+        if fit is not None:
+            fits[float(v)] = fit
+    here = fits.get(cond.speed_mps)
+    if here is None:
+        return None
+    grid = sorted(fits)
+    return {**here, "speeds_mps": grid, "damping_per_s_at": [fits[v]["damping_per_s"] for v in grid],
+            "limit_at": [fits[v]["limit"] for v in grid], "vaf_linear_at": [fits[v]["vaf_linear"] for v in grid],
+            "vaf_limited_at": [fits[v]["vaf_limited"] for v in grid],
+            "reversal_holds_s": {"fit": list(auth.REVERSAL_HOLDS_S), "validation": list(auth.VALIDATION_HOLDS_S)}}
+
+
 def measure_envelope(cond: Condition) -> Envelope:
     """The :class:`Envelope` at the condition (box, speeds, bandwidths, realised limits)."""
     box = acceleration_box(cond)
@@ -620,6 +700,9 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
         info["attempts"][axis] = attempts
         info["linear"][axis] = linear
     envelope = measure_envelope(cond)
+    for axis in AXES:  # where the bandwidth test found a surface stop within half the box
+        if envelope.bandwidth_rad_s[axis] is not None:
+            axes[axis] = dataclasses.replace(axes[axis], authority=measure_authority(cond, axes[axis], envelope))
     response = AircraftResponse(aircraft, float(speed_mps), float(altitude_m), float(fdm_rate_hz), axes, envelope,
                                 info)
     return Identification(response, records)
