@@ -17,10 +17,19 @@ from cosim.scenario import DEFAULT_FDM_RATE_HZ as FDM_RATE_HZ
 
 
 def axis_line(axis) -> str:
-    """One line: the selected model, its parameters, the phase delay at 3 rad/s and the VAF."""
+    """One line: the selected model, its parameters, the phase delay at 3 rad/s and the VAF; a second for the
+    surface authority where one was measured."""
     delay = float(axis.phase_delay_s(3.0))
-    return (f"{axis.axis:9s} {axis.describe()}; delay at 3 rad/s {delay:.3f} s; "
+    line = (f"{axis.axis:9s} {axis.describe()}; delay at 3 rad/s {delay:.3f} s; "
             f"VAF fit {axis.vaf_fit:.4f}, validation {axis.vaf_validation:.4f}")
+    a = axis.authority
+    if a is not None:
+        verdict = "kept" if a["selected"] else "not kept"
+        line += (f"\n{'':9s} surface authority: d {a['damping_per_s']:.2f} 1/s, L {a['limit']:.1f} (rate limit "
+                 f"{a['limit'] / max(a['damping_per_s'], 1e-12):.1f}); reversals VAF {a['vaf_linear']:.3f} linear, "
+                 f"{a['vaf_limited']:.3f} limited ({verdict}); measured at "
+                 + ", ".join(f"{v:.1f}" for v in a["speeds_mps"]) + " m/s")
+    return line
 
 
 def envelope_lines(env) -> list[str]:
