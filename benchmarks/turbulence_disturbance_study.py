@@ -11,11 +11,17 @@ carried turbulence the simplest honest way, as an equivalent acceleration distur
    delay realisation, once per ``--noise-seeds``, with that Gauss-Markov disturbance added to their realised
    acceleration (``fly_pointmass(disturbance_mps2=...)``).
 
-It prints JSON: the fitted disturbance, and per model its outcome, convergence time, formation-error RMS per
-NED axis after ``--late-s`` and the share of that time at the thrust limit.
+With ``--scenario-seeds`` step 2 is repeated for each scenario seed (initial states, delays and turbulence
+all change with it): in turbulence one JSBSim flight cannot say what the model should predict, the outcome
+rates over seeds can.
+
+It prints JSON: the fitted disturbance, per scenario seed and model its outcome, convergence time,
+formation-error RMS per NED axis after ``--late-s`` and the share of that time at the thrust limit, and the
+share of flights that settled per model.
 
 Usage: ``python benchmarks/turbulence_disturbance_study.py [--scenario scenarios/paper_wind.toml]
-[--measure-s 300] [--measure-seeds 1 2] [--noise-seeds 1 2 3 7] [--late-s 60]``. About 2 minutes.
+[--scenario-seeds 1 2 3] [--measure-s 300] [--measure-seeds 1 2] [--noise-seeds 1 2 3 7] [--late-s 60]``.
+About 2 minutes a scenario seed.
 """
 
 from __future__ import annotations
@@ -97,9 +103,45 @@ def describe(sc, traj, status, late_s: float) -> dict:
             if late.any() else None}
 
 
+def fly_seed(sc, fit: dict, noise_seeds: list[int], late_s: float) -> dict:
+    """One scenario (one seed): JSBSim, then the point masses without and with each noise seed."""
+    setup = coordinator.prepare(sc, PROJECT_ROOT)
+    try:
+        jsb, jsb_status = coordinator.run_fleet(setup, False)
+    finally:
+        setup.close()
+    out = {"seed": sc.seed, "jsbsim": describe(sc, jsb, jsb_status, late_s), "pointmass": {}}
+    model = pm.model_for(sc)
+    rate = pm.integration_rate_hz(sc)
+    steps = round(sc.duration_s * rate)
+    for label, noise in [("none", None)] + [(f"seed {s}", s) for s in noise_seeds]:
+        dist = None if noise is None else gauss_markov(fit, steps, sc.agents.count, 1.0 / rate, noise)
+        traj, status = pm.fly_pointmass(sc, model, setup.q0, setup.p0, setup.delay, disturbance_mps2=dist)
+        row = describe(sc, traj, status, late_s)
+        row["rms_to_jsbsim_m"] = round(float(metrics.deviation(jsb, traj)["rms_m"]), 3)
+        out["pointmass"][label] = row
+    return out
+
+
+def _share(flags: list[bool]) -> float | None:
+    return round(sum(flags) / len(flags), 3) if flags else None
+
+
+def rates(runs: list[dict]) -> dict:
+    """Over the scenario seeds: the share of flights that settled, per model (noise seeds pooled)."""
+    jsb = [r["jsbsim"]["settled"] for r in runs]
+    none = [r["pointmass"]["none"]["settled"] for r in runs]
+    noisy = [row["settled"] for r in runs for label, row in r["pointmass"].items() if label != "none"]
+    agree = [r["jsbsim"]["settled"] == r["pointmass"]["none"]["settled"] for r in runs]
+    return {"flights": len(runs), "jsbsim_settled": _share(jsb), "pointmass_settled": _share(none),
+            "pointmass_with_disturbance_settled": _share(noisy), "pointmass_outcome_agrees": _share(agree)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", type=Path, default=PROJECT_ROOT / "scenarios" / "paper_wind.toml")
+    ap.add_argument("--scenario-seeds", type=int, nargs="+", default=None,
+                    help="fly the scenario with each of these seeds (default: its own)")
     ap.add_argument("--measure-s", type=float, default=300.0)
     ap.add_argument("--measure-seeds", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--noise-seeds", type=int, nargs="+", default=[1, 2, 3, 7])
@@ -107,22 +149,10 @@ def main() -> None:
     args = ap.parse_args()
     sc = load_scenario(args.scenario)
     fit = measure(sc, args.measure_s, args.measure_seeds)
-    setup = coordinator.prepare(sc, PROJECT_ROOT)
-    try:
-        jsb, jsb_status = coordinator.run_fleet(setup, False)
-    finally:
-        setup.close()
-    out = {"scenario": sc.name, "disturbance": fit, "jsbsim": describe(sc, jsb, jsb_status, args.late_s),
-           "pointmass": {}}
-    model = pm.model_for(sc)
-    rate = pm.integration_rate_hz(sc)
-    steps = round(sc.duration_s * rate)
-    for label, noise in [("none", None)] + [(f"seed {s}", s) for s in args.noise_seeds]:
-        dist = None if noise is None else gauss_markov(fit, steps, sc.agents.count, 1.0 / rate, noise)
-        traj, status = pm.fly_pointmass(sc, model, setup.q0, setup.p0, setup.delay, disturbance_mps2=dist)
-        row = describe(sc, traj, status, args.late_s)
-        row["rms_to_jsbsim_m"] = round(float(metrics.deviation(jsb, traj)["rms_m"]), 3)
-        out["pointmass"][label] = row
+    seeds = args.scenario_seeds or [sc.seed]
+    runs = [fly_seed(sc if seed == sc.seed else sc.model_copy(update={"seed": seed}), fit, args.noise_seeds,
+                     args.late_s) for seed in seeds]
+    out = {"scenario": sc.name, "disturbance": fit, "runs": runs, "rates": rates(runs)}
     print(json.dumps(out, indent=2, default=str))
 
 

@@ -17,7 +17,9 @@ aircraft adds, and nothing else (issue #9):
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
   (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x; and where a surface reaches its stop
   in large manoeuvres (the aileron in a bank reversal), its **authority** (:mod:`cosim.flight.authority`),
-  which slows a reversal past the limit to the rate the aircraft achieves, scheduled on airspeed;
+  which slows a reversal past the limit to the rate the aircraft achieves, scheduled on airspeed; and the
+  identified **couplings** between the axes (:func:`cosim.flight.identify.fit_couplings`: a throttle change
+  moves the Aerosonde across track by a third of its along-track acceleration);
 * the law's **sample-and-hold** at ``control.control_rate_hz``, the **lag compensation** of the own state
   (``flight.lag_compensation_s``, fed with the realised acceleration), and the **same network**: the very
   channel semantics, the same delay realisation (one delay process object) and the same seeded losses and
@@ -190,6 +192,7 @@ class PointMassModel:
     envelope: PointMassEnvelope | None
     label: str = "point mass"
     authority: dict[str, SurfaceAuthority] | None = None
+    couplings: tuple[Coupling, ...] = ()
 
     @classmethod
     def from_identification(cls, response, scenario, lag: bool = True, envelope: bool = True) -> PointMassModel:
@@ -200,7 +203,9 @@ class PointMassModel:
         parts = [p for p, on in (("envelope", envelope), ("lag", lag)) if on]
         authority = {axis: resp.surface_authority for axis, resp in response.axes.items()
                      if resp.surface_authority is not None} if lag else {}
-        return cls(lags, env, "point mass with " + (" and ".join(parts) if parts else "nothing"), authority or None)
+        couplings = coupling_lags(response) if lag else ()
+        return cls(lags, env, "point mass with " + (" and ".join(parts) if parts else "nothing"), authority or None,
+                   couplings)
 
 
 def aircraft_lags(response) -> dict[str, Any]:
@@ -216,6 +221,14 @@ def aircraft_lags(response) -> dict[str, Any]:
     return lags
 
 
+def coupling_lags(response) -> tuple[Coupling, ...]:
+    """The identification's kept couplings between the axes (:func:`cosim.flight.identify.fit_couplings`)."""
+    from cosim.stability.loop import AxisLag
+
+    return tuple(Coupling(source, target, AxisLag(a, np.ravel(b), np.ravel(c), theta, f"{source}->{target}"))
+                 for (source, target), (a, b, c, theta) in sorted(response.coupling_lags().items()))
+
+
 def variants(model: PointMassModel) -> dict[str, PointMassModel]:
     """The models of the gap decomposition: envelope only, and the full one."""
     return {"envelope": replace(model, lags=None, label="point mass with the envelope only"), "full": model}
@@ -229,34 +242,46 @@ class _Lags:
 
     An axis with a surface authority (:class:`cosim.flight.authority.SurfaceAuthority`) is stepped in one of
     two modes per agent, chosen at each step's start: the identified response, or its last state driven at
-    the surface's limit (:class:`cosim.flight.authority.LimitedStep`).
+    the surface's limit (:class:`cosim.flight.authority.LimitedStep`). A coupling (:class:`Coupling`) adds the
+    response of one axis's command to another axis's realised acceleration.
     """
 
     def __init__(self, lags: dict[str, Any] | None, n: int, dt: float,
-                 authority: dict[str, SurfaceAuthority] | None = None):
+                 authority: dict[str, SurfaceAuthority] | None = None, couplings: tuple = ()):
         self.n = n
-        self.axes = []
+        self.own = [False] * 3
+        self.blocks = []
         for k, axis in enumerate(AXES):
             lag = None if lags is None else lags[axis]
             if lag is None:
-                self.axes.append(None)
                 continue
             limit = None if authority is None else authority.get(axis)
-            step = (limit or LINEAR).stepper(lag.a, lag.b, dt)
-            self.axes.append({"k": k, "step": step, "c": lag.c, "x": np.zeros((n, lag.order)),
-                              "delay": round(lag.dead_time_s / dt)})
-        self.depth = 1 + max((ax["delay"] for ax in self.axes if ax is not None), default=0)
+            self.blocks.append(self._block(lag, k, k, (limit or LINEAR).stepper(lag.a, lag.b, dt), n, dt))
+            self.own[k] = True
+        if lags is not None:
+            for cp in couplings:
+                lag = cp.lag
+                self.blocks.append(self._block(lag, AXES.index(cp.source), AXES.index(cp.target),
+                                               LINEAR.stepper(lag.a, lag.b, dt), n, dt))
+        self.depth = 1 + max((b["delay"] for b in self.blocks), default=0)
         # commanded path-frame accelerations: a ring buffer, the newest at ``head``, the one d steps old at
         # (head + d) % depth (a roll of the whole queue every step cost a fifth of the flight)
         self.queue = np.zeros((self.depth, n, 3))
         self.head = 0
 
+    @staticmethod
+    def _block(lag, source: int, target: int, step, n: int, dt: float) -> dict:
+        return {"src": source, "dst": target, "step": step, "c": lag.c, "x": np.zeros((n, lag.order)),
+                "delay": round(lag.dead_time_s / dt)}
+
     def realised(self) -> np.ndarray:
         """``(n, 3)`` realised path-frame accelerations now."""
         out = self.queue[self.head].copy()
-        for ax in self.axes:
-            if ax is not None:
-                out[:, ax["k"]] = ax["x"] @ ax["c"]
+        for k in range(3):
+            if self.own[k]:
+                out[:, k] = 0.0
+        for b in self.blocks:
+            out[:, b["dst"]] += b["x"] @ b["c"]
         return out
 
     def step(self, command: np.ndarray, speed_mps: np.ndarray) -> None:
@@ -264,10 +289,19 @@ class _Lags:
         schedule the surface authorities)."""
         self.head = (self.head - 1) % self.depth
         self.queue[self.head] = command
-        for ax in self.axes:
-            if ax is not None:
-                u = self.queue[(self.head + ax["delay"]) % self.depth, :, ax["k"]]
-                ax["x"] = ax["step"](ax["x"], u, speed_mps)
+        for b in self.blocks:
+            u = self.queue[(self.head + b["delay"]) % self.depth, :, b["src"]]
+            b["x"] = b["step"](b["x"], u, speed_mps)
+
+
+@dataclass(frozen=True)
+class Coupling:
+    """The response of the realised acceleration on ``target`` to the command on ``source`` (path axes), an
+    :class:`cosim.stability.loop.AxisLag` ``lag`` (its output is added to the target axis's own response)."""
+
+    source: str
+    target: str
+    lag: Any
 
 
 def _path_frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -476,7 +510,8 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     rec = _Recording(t_out, n)
     q = np.asarray(q_init, dtype=float).copy()
     p = np.asarray(p_init, dtype=float).copy()
-    lags = _Lags(model.lags, n, dt, model.authority)  # at rest: trimmed straight flight realises no acceleration
+    # at rest: trimmed straight flight realises no acceleration
+    lags = _Lags(model.lags, n, dt, model.authority, model.couplings)
     u = np.zeros((n, 3))
     status = Status("completed", time_s=float(sc.duration_s))
     wind = MeanWind(sc.environment) if air else None

@@ -90,6 +90,11 @@ speed, so it is measured again at :data:`AUTHORITY_SPEEDS` airspeeds across the 
 condition's linear response still fixed, as the point-mass model flies it at every speed) and scheduled on
 airspeed.
 
+Couplings (:func:`fit_couplings`): in each axis's flight the other two axes realise more than their own
+response to their weak feedback; that remainder, fitted as a band-pass from the excited axis's command, is the
+coupling between the axes (on the Aerosonde the propeller's torque: an along-track command moves it across
+track by 30 % of it). The point-mass model adds the kept couplings to the realised accelerations.
+
 Results are cached as JSON under ``$COSIM_CACHE_DIR/identify`` (default ``~/.cache/cosim``), keyed by a
 hash of everything that changes them (:func:`cache_key`).
 """
@@ -132,9 +137,9 @@ from cosim.scenario import MIN_FDM_RATE_HZ
 #: identification should not pay for importing the co-simulation).
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 #: Bump when the method changes (signals, fit, selection, envelope): cached results are then recomputed.
-IDENTIFY_VERSION = 5  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
+IDENTIFY_VERSION = 6  # 2: commands and records at 120 Hz on a faster FDM; 3: the selection rule below;
 # 4: a damping at its cap is no longer refused as a bound (lti_fit.ModelKind.caps); 5: surface authority
-# (cosim.flight.authority)
+# (cosim.flight.authority); 6: couplings between the axes (fit_couplings)
 
 #: Nominal excitation amplitudes (m/s^2) and their cap as a fraction of the smaller side of the box.
 AMPLITUDE_MPS2 = {"along": 0.3, "cross": 0.5, "vertical": 0.5}
@@ -322,7 +327,9 @@ class Envelope:
 class AircraftResponse:
     """Identified response and envelope of one aircraft at one flight condition.
 
-    ``excitation`` records how it was measured (amplitudes, band, selection rule, method version).
+    ``excitation`` records how it was measured (amplitudes, band, selection rule, method version);
+    ``couplings`` the response of each axis to the others' commands (:func:`fit_couplings`), keyed
+    ``"source->target"``.
     """
 
     aircraft: str
@@ -332,6 +339,19 @@ class AircraftResponse:
     axes: dict
     envelope: Envelope
     excitation: dict = field(default_factory=dict)
+    couplings: dict = field(default_factory=dict)
+
+    def coupling_lags(self) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """The kept couplings as ``{(source, target): (A, B, C, dead_time_s)}``, each a
+        :data:`cosim.flight.lti_fit.BANDPASS`."""
+        out = {}
+        for key, cp in self.couplings.items():
+            if cp.get("selected"):
+                source, target = key.split("->")
+                kind = lti_fit.BANDPASS
+                a, b, c = kind.realise(np.array([cp[name] for name in kind.params]))
+                out[(source, target)] = (a, b, c, float(cp["dead_time_s"]))
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready data (tuples become lists); :meth:`from_dict` inverts it exactly."""
@@ -348,7 +368,7 @@ class AircraftResponse:
         if set(axes) != set(AXES):
             raise ValueError(f"axes must be {AXES}, got {sorted(axes)}")
         return cls(data["aircraft"], float(data["speed_mps"]), float(data["altitude_m"]), float(data["fdm_rate_hz"]),
-                   axes, Envelope(**env), dict(data.get("excitation", {})))
+                   axes, Envelope(**env), dict(data.get("excitation", {})), dict(data.get("couplings", {})))
 
 
 @dataclass(frozen=True)
@@ -435,9 +455,59 @@ def fit_axis(axis: str, command: np.ndarray, realised: np.ndarray, fit_window: s
                         alternatives=alternatives)
 
 
+#: A coupling is kept when the target's off-axis response is at least this share of the source command (RMS
+#: over the fit window): a smaller one is within what the weak feedback and the turbulence-free residual leave.
+COUPLING_MIN_SHARE = 0.05
+COUPLING_RULE = (f"fit a band-pass from each axis's command to each other axis's realised acceleration less its own "
+                 f"response; keep it when that off-axis response is at least {COUPLING_MIN_SHARE:g} of the command "
+                 "(RMS) and the fit leaves at most 3/4 of its variance on the validation data")
+
+
+def fit_couplings(flights: dict, axes: dict, plan: ExcitationPlan, dt_s: float) -> dict[str, dict]:
+    """The response of each axis to the other axes' commands, from the identification flights.
+
+    In the flight that excites ``source`` the other axes carry only their weak slot-tracking feedback; what they
+    realise beyond their own identified response to it is the coupling, fitted as a band-pass
+    (:data:`cosim.flight.lti_fit.BANDPASS`) on the multisine and validated on the pulses. On the Aerosonde at
+    20 m/s an along-track command (the throttle) moves the aircraft across track by 30 % of it (RMS; the
+    propeller's torque, which the roll loop answers; validation VAF 0.979) and vertically by 13 % (0.994), and a
+    vertical command moves it along track by 7.7 % (0.995) and across by 7.4 % (0.986); the cross-track
+    command's effects (0.3 % along, 3.6 % vertically, the latter the turn's lift, quadratic in the bank) are
+    below :data:`COUPLING_MIN_SHARE` and dropped.
+
+    Parameters
+    ----------
+    flights : dict
+        Per source axis its :class:`~cosim.flight.excitation.FlightRecord` (all three axes).
+    axes : dict
+        The fitted :class:`AxisResponse` per axis.
+    plan : ExcitationPlan
+        The windows of the flights.
+    dt_s : float
+        Their step (s).
+    """
+    fit_mask = _mask(plan.signal.size - 1, plan.fit)
+    out = {}
+    for source, rec in flights.items():
+        i = AXIS_INDEX[source]
+        u = rec.command[:, i]
+        size = float(np.sqrt(np.mean(u[plan.fit] ** 2)))
+        for target in AXES:
+            if target == source:
+                continue
+            j = AXIS_INDEX[target]
+            y = rec.realised[:, j] - axes[target].predict(rec.command[:, j], dt_s)
+            f = lti_fit.fit(lti_fit.BANDPASS, u, y, dt_s, fit_mask)
+            val = lti_fit.vaf(y[plan.validation], f.predict(u, dt_s)[plan.validation])
+            share = float(np.sqrt(np.mean(y[plan.fit] ** 2))) / size
+            out[f"{source}->{target}"] = {**f.params, "vaf_fit": f.vaf_fit, "vaf_validation": val, "share": share,
+                                          "selected": bool(share >= COUPLING_MIN_SHARE and val >= 0.25)}
+    return out
+
+
 def _identify_axis(cond: Condition, axis: str, plan: ExcitationPlan, amplitude: float) -> tuple:
     """Fly (halving the amplitude while anything saturates), fit; returns (response, record, amplitude, attempts,
-    linear)."""
+    linear, the flight's :class:`~cosim.flight.excitation.FlightRecord` on all three axes)."""
     j = AXIS_INDEX[axis]
     window = slice(plan.fit.start, plan.validation.stop)
     for attempt in range(1, MAX_ATTEMPTS + 1):
@@ -451,7 +521,7 @@ def _identify_axis(cond: Condition, axis: str, plan: ExcitationPlan, amplitude: 
     t = rec.t_s
     record = AxisRecord(axis, cond.dt_s, t, command, realised, (float(t[plan.fit.start]), float(t[plan.fit.stop - 1])),
                         (float(t[plan.validation.start]), float(t[plan.validation.stop - 1])))
-    return response, record, amplitude, attempt, linear
+    return response, record, amplitude, attempt, linear, rec
 
 
 # ----------------------------------------------------------------------------------------------
@@ -686,7 +756,7 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
     cond = Condition(aircraft, speed_mps, altitude_m, fl, fdm_rate_hz, root)
     box = acceleration_box(cond)
     plan = excitation_plan(cond.dt_s)
-    axes, records = {}, {}
+    axes, records, flights = {}, {}, {}
     info = {"version": IDENTIFY_VERSION, "amplitude_mps2": {}, "attempts": {}, "linear": {},
             "fit_signal": f"multisine, harmonics {multisine_harmonics().tolist()} of {BASE_RAD_S} rad/s",
             "validation_signal": f"1-2-1 pulses, widths {list(PULSE_WIDTHS_S)} s",
@@ -694,7 +764,7 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
     for axis in AXES:
         lo, hi = box[axis]
         amplitude = min(AMPLITUDE_MPS2[axis], AMPLITUDE_BOX_FRACTION * min(-lo, hi))
-        response, record, amplitude, attempts, linear = _identify_axis(cond, axis, plan, amplitude)
+        response, record, amplitude, attempts, linear, flights[axis] = _identify_axis(cond, axis, plan, amplitude)
         axes[axis], records[axis] = response, record
         info["amplitude_mps2"][axis] = amplitude
         info["attempts"][axis] = attempts
@@ -703,8 +773,10 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
     for axis in AXES:  # where the bandwidth test found a surface stop within half the box
         if envelope.bandwidth_rad_s[axis] is not None:
             axes[axis] = dataclasses.replace(axes[axis], authority=measure_authority(cond, axes[axis], envelope))
+    couplings = fit_couplings(flights, axes, plan, cond.dt_s)
+    info["coupling_rule"] = COUPLING_RULE
     response = AircraftResponse(aircraft, float(speed_mps), float(altitude_m), float(fdm_rate_hz), axes, envelope,
-                                info)
+                                info, couplings)
     return Identification(response, records)
 
 

@@ -12,6 +12,7 @@ Models (continuous time; ``K`` static gain, ``theta`` dead time, s)::
     fopdt        a(s)/u(s) = K e^{-theta s} / (1 + T s)
     sopdt        a(s)/u(s) = K w^2 e^{-theta s} / (s^2 + 2 zeta w s + w^2)
     sopdt_zero   a(s)/u(s) = K (1 + T_z s) w^2 e^{-theta s} / (s^2 + 2 zeta w s + w^2)
+    bandpass     a(s)/u(s) = K w^2 s e^{-theta s} / (s^2 + 2 zeta w s + w^2)   (one axis's command on another)
 
 The zero lets the model follow a response whose gain changes inside the band -- a lag-lead, e.g. the
 slow integrator of an inner loop correcting a feedforward error (T_z > 0, poles real for zeta >= 1) --
@@ -126,6 +127,23 @@ SOPDT_ZERO = ModelKind("sopdt_zero", ("gain", "dead_time_s", "natural_frequency_
                         (1.0, 0.08, 3.0, 2.0, 1.0)), _sopdt_zero, caps=("damping",))
 #: The families in order of complexity (the selection in :mod:`cosim.flight.identify` relies on it).
 MODELS: dict[str, ModelKind] = {m.name: m for m in (FOPDT, SOPDT, SOPDT_ZERO)}
+
+
+def _bandpass(p: np.ndarray) -> Realisation:
+    k, _, w, zeta = p
+    return (np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]]), np.array([[0.0], [w * w]]),
+            np.array([[0.0, k]]))
+
+
+#: The response of one axis to another axis's command (:mod:`cosim.flight.identify`, couplings):
+#: ``K w^2 s e^{-theta s} / (s^2 + 2 zeta w s + w^2)``, a band-pass of either sign (no static gain: in steady
+#: flight guidance holds each axis to its own command); K (s) scales it, |H(j w)| = K w / (2 zeta).
+BANDPASS = ModelKind("bandpass", ("gain", "dead_time_s", "natural_frequency_rad_s", "damping"),
+                     (-5.0, 0.0, 0.2, 0.05), (5.0, 1.0, 100.0, 5.0),
+                     tuple((sign * 0.1, 0.05, w, 0.8) for sign in (-1.0, 1.0) for w in (1.0, 5.0)), _bandpass,
+                     caps=("damping",))
+#: Every family by name.
+KINDS: dict[str, ModelKind] = {**MODELS, BANDPASS.name: BANDPASS}
 
 
 def _gamma(a: np.ndarray, b: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
@@ -303,7 +321,7 @@ class Fit:
 
     def predict(self, u: np.ndarray, dt_s: float) -> np.ndarray:
         """The model's step-averaged response ``(N,)`` to the held input ``u`` ``(N,)`` (:func:`simulate`)."""
-        kind = MODELS[self.kind]
+        kind = KINDS[self.kind]
         p = np.array([self.params[name] for name in kind.params])
         a, b, c = kind.realise(p)
         return simulate(a, b, c, self.params["dead_time_s"], u, dt_s)
