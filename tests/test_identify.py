@@ -382,7 +382,8 @@ def test_cli_bad_aircraft_or_speed_exit_2(args, monkeypatch, tmp_path, capsys):
 # ----------------------------------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def aerosonde20():
-    return ident_mod.run_identification("aerosonde", 20.0, 300.0)
+    # through the cache: the same identification other test files use (a cold cache flies it once per worker)
+    return ident_mod.identification("aerosonde", 20.0, 300.0)
 
 
 @pytest.mark.jsbsim
