@@ -152,23 +152,33 @@ def test_a_response_not_in_companion_form_is_refused():
 
 @pytest.fixture(scope="module")
 def aerosonde20():
-    from cosim.flight.identify import identify
+    from cosim.flight.identify import identification
 
-    return identify("aerosonde", 20.0, 300.0)
+    return identification("aerosonde", 20.0, 300.0)
 
 
 @pytest.mark.jsbsim
 def test_the_aerosonde_cross_track_authority_explains_its_bank_reversals(aerosonde20):
     """Identified on reversals flown through the real pipeline: the limit is kept on the cross-track axis only
     (the one whose surfaces reach a stop within half the box), it explains the validation reversals the linear
-    response misses, and its rate limit is a bank rate a small UAV achieves (JSBSim's Aerosonde rolls at
-    100-200 deg/s in the formation flights' reversals)."""
-    cross = aerosonde20.axes["cross"].authority
-    assert cross is not None and cross["selected"]
-    assert 1.0 - cross["vaf_limited"] <= 0.25 * (1.0 - cross["vaf_linear"])
-    bank_rate_deg_s = np.degrees(cross["limit"] / cross["damping_per_s"] / 9.81)
+    response misses -- recomputed here from the recorded reversals, not read from the fit -- and its rate limit
+    is a bank rate a small UAV achieves (JSBSim's Aerosonde rolls at 100-200 deg/s in the formation flights'
+    reversals)."""
+    from cosim.flight.lti_fit import vaf
+
+    response = aerosonde20.response
+    cross = response.axes["cross"]
+    a = cross.authority
+    assert a is not None and a["selected"]
+    rec = aerosonde20.reversals["cross"]
+    lin = cross.state_space()
+    explained = {name: vaf(rec.realised_mps2, simulate(*lin, cross.dead_time_s, rec.command_mps2, rec.dt_s, auth))
+                 for name, auth in (("linear", None), ("limited", SurfaceAuthority(a["damping_per_s"], a["limit"])))}
+    assert explained["limited"] == pytest.approx(a["vaf_limited"], abs=1e-9)
+    assert 1.0 - explained["limited"] <= 0.25 * (1.0 - explained["linear"])
+    bank_rate_deg_s = np.degrees(a["limit"] / a["damping_per_s"] / 9.81)
     assert 60.0 < bank_rate_deg_s < 300.0
     for axis in ("along", "vertical"):
-        assert aerosonde20.axes[axis].authority is None
-    assert aerosonde20.axes["cross"].surface_authority.speeds_mps[0] < 20.0 < \
-        aerosonde20.axes["cross"].surface_authority.speeds_mps[-1]
+        assert response.axes[axis].authority is None
+    speeds = cross.surface_authority.speeds_mps
+    assert speeds[0] < 20.0 < speeds[-1]

@@ -390,10 +390,13 @@ class AxisRecord:
 
 @dataclass(frozen=True)
 class Identification:
-    """An :class:`AircraftResponse` and the records it was fitted to (by axis)."""
+    """An :class:`AircraftResponse`, the records it was fitted to (by axis) and, per axis with a surface
+    authority, the validation reversals flown at the condition's speed (an :class:`AxisRecord` whose validation
+    window is the whole record)."""
 
     response: AircraftResponse
     records: dict
+    reversals: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -643,10 +646,10 @@ def bandwidth_rad_s(cond: Condition, axis: str, amplitude_mps2: float) -> float 
     return math.sqrt(lo * hi)
 
 
-def _authority_at(cond: Condition, response: AxisResponse) -> dict | None:
+def _authority_at(cond: Condition, response: AxisResponse) -> tuple[dict, AxisRecord] | None:
     """One speed of :func:`measure_authority`: reversals flown at :data:`cosim.flight.authority.FIT_FRACTIONS`
     of the smaller side of the axis's box at ``cond``, validated on faster ones, fitted with ``response``
-    fixed; None when a flight fails (stall, floor)."""
+    fixed; the fit and the validation record, or None when a flight fails (stall, floor)."""
     from cosim.flight import authority as auth
 
     lo, hi = acceleration_box(cond)[response.axis]
@@ -662,34 +665,40 @@ def _authority_at(cond: Condition, response: AxisResponse) -> dict | None:
     fit = auth.fit_authority(response, [(r.command[:, j], r.realised[:, j]) for r in records],
                              (check.command[:, j], check.realised[:, j]), cond.dt_s,
                              tuple(f * side for f in auth.FIT_FRACTIONS), val)
-    return fit.to_dict()
+    t = check.t_s
+    record = AxisRecord(response.axis, cond.dt_s, t, check.command[:, j], check.realised[:, j], (0.0, 0.0),
+                        (float(t[0]), float(t[-1])))
+    return fit.to_dict(), record
 
 
-def measure_authority(cond: Condition, response: AxisResponse, envelope: Envelope) -> dict | None:
+def measure_authority(cond: Condition, response: AxisResponse,
+                      envelope: Envelope) -> tuple[dict | None, AxisRecord | None]:
     """The axis's surface authority (:mod:`cosim.flight.authority`) at the condition's speed and at
     :data:`AUTHORITY_SPEEDS` airspeeds across the speed envelope, each fitted with the condition's response
-    fixed (the one the point-mass model flies at every speed); None when it cannot be flown at the condition's
-    speed. ``selected``: it passes the selection rule on the validation reversals at the condition's speed."""
+    fixed (the one the point-mass model flies at every speed), and the validation reversals at the condition's
+    speed; (None, None) when it cannot be flown at the condition's speed. ``selected``: it passes the selection
+    rule on the validation reversals at the condition's speed."""
     from cosim.flight import authority as auth
 
     speeds = np.linspace(envelope.min_speed_mps + AUTHORITY_SPEED_INSET_MPS,
                          envelope.max_speed_mps - AUTHORITY_SPEED_INSET_MPS, AUTHORITY_SPEEDS)
     speeds = np.unique(np.append(speeds[(speeds > 0) & (np.abs(speeds - cond.speed_mps) > 0.5)], cond.speed_mps))
-    fits = {}
+    fits, records = {}, {}
     for v in speeds:
         at = cond if v == cond.speed_mps else Condition(cond.aircraft, float(v), cond.altitude_m, cond.flight,
                                                        cond.flight["fdm_rate_hz"], cond.root)
-        fit = _authority_at(at, response)
-        if fit is not None:
-            fits[float(v)] = fit
+        measured = _authority_at(at, response)
+        if measured is not None:
+            fits[float(v)], records[float(v)] = measured
     here = fits.get(cond.speed_mps)
     if here is None:
-        return None
+        return None, None
     grid = sorted(fits)
     return {**here, "speeds_mps": grid, "damping_per_s_at": [fits[v]["damping_per_s"] for v in grid],
             "limit_at": [fits[v]["limit"] for v in grid], "vaf_linear_at": [fits[v]["vaf_linear"] for v in grid],
             "vaf_limited_at": [fits[v]["vaf_limited"] for v in grid],
-            "reversal_holds_s": {"fit": list(auth.REVERSAL_HOLDS_S), "validation": list(auth.VALIDATION_HOLDS_S)}}
+            "reversal_holds_s": {"fit": list(auth.REVERSAL_HOLDS_S), "validation": list(auth.VALIDATION_HOLDS_S)}
+            }, records[cond.speed_mps]
 
 
 def measure_envelope(cond: Condition) -> Envelope:
@@ -770,14 +779,18 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
         info["attempts"][axis] = attempts
         info["linear"][axis] = linear
     envelope = measure_envelope(cond)
+    reversals = {}
     for axis in AXES:  # where the bandwidth test found a surface stop within half the box
         if envelope.bandwidth_rad_s[axis] is not None:
-            axes[axis] = dataclasses.replace(axes[axis], authority=measure_authority(cond, axes[axis], envelope))
+            authority, reversal = measure_authority(cond, axes[axis], envelope)
+            axes[axis] = dataclasses.replace(axes[axis], authority=authority)
+            if reversal is not None:
+                reversals[axis] = reversal
     couplings = fit_couplings(flights, axes, plan, cond.dt_s)
     info["coupling_rule"] = COUPLING_RULE
     response = AircraftResponse(aircraft, float(speed_mps), float(altitude_m), float(fdm_rate_hz), axes, envelope,
                                 info, couplings)
-    return Identification(response, records)
+    return Identification(response, records, reversals)
 
 
 def cache_dir() -> Path:
@@ -831,19 +844,24 @@ def _read_cache(path: Path, npz: Path, key: str, need_records: bool) -> Identifi
         if data.get("key") != key:
             return None
         response = AircraftResponse.from_dict(data["response"])
-        records = {}
+        records, reversals = {}, {}
         if need_records:
             with np.load(npz, allow_pickle=False) as z:
                 if str(z["key"]) != key:
                     return None
                 for axis in AXES:
-                    fit, val = z[f"{axis}_windows"]
-                    records[axis] = AxisRecord(axis, float(z["dt_s"]), z[f"{axis}_t"], z[f"{axis}_command"],
-                                               z[f"{axis}_realised"], (float(fit[0]), float(fit[1])),
-                                               (float(val[0]), float(val[1])))
+                    records[axis] = _cached_record(z, axis, "")
+                    if f"reversal_{axis}_t" in z:
+                        reversals[axis] = _cached_record(z, axis, "reversal_")
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    return Identification(response, records)
+    return Identification(response, records, reversals)
+
+
+def _cached_record(z, axis: str, prefix: str) -> AxisRecord:
+    fit, val = z[f"{prefix}{axis}_windows"]
+    return AxisRecord(axis, float(z["dt_s"]), z[f"{prefix}{axis}_t"], z[f"{prefix}{axis}_command"],
+                      z[f"{prefix}{axis}_realised"], (float(fit[0]), float(fit[1])), (float(val[0]), float(val[1])))
 
 
 def _write_cache(path: Path, npz: Path, key: str, ident: Identification) -> None:
@@ -851,9 +869,11 @@ def _write_cache(path: Path, npz: Path, key: str, ident: Identification) -> None
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"key": key, "response": ident.response.to_dict()}, indent=1, allow_nan=False))
     arrays: dict[str, Any] = {"key": np.array(key), "dt_s": np.array(next(iter(ident.records.values())).dt_s)}
-    for axis, rec in ident.records.items():
-        arrays.update({f"{axis}_t": rec.t_s, f"{axis}_command": rec.command_mps2, f"{axis}_realised": rec.realised_mps2,
-                       f"{axis}_windows": np.array([rec.fit_window_s, rec.validation_window_s])})
+    for prefix, recs in (("", ident.records), ("reversal_", ident.reversals)):
+        for axis, rec in recs.items():
+            arrays.update({f"{prefix}{axis}_t": rec.t_s, f"{prefix}{axis}_command": rec.command_mps2,
+                           f"{prefix}{axis}_realised": rec.realised_mps2,
+                           f"{prefix}{axis}_windows": np.array([rec.fit_window_s, rec.validation_window_s])})
     tmp_npz = npz.with_name(npz.stem + ".tmp.npz")
     np.savez(tmp_npz, **arrays)
     os.replace(tmp_npz, npz)
