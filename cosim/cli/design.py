@@ -32,9 +32,9 @@ def design(
     if (scenario is None) == (topology is None):
         raise InputError("design", "SCENARIO and --topology" if scenario else "neither",
                          "give a scenario file, or --topology with --d")
-    if write is not None and scenario is None:
-        raise InputError("--write", str(write), "needs a scenario to write a variant of")
     if write is not None:
+        if scenario is None:
+            raise InputError("--write", str(write), "needs a scenario to write a variant of")
         from cosim.output import check_writable_file
 
         check_writable_file(write, "--write")  # before the design's minutes of LMIs, not after them
