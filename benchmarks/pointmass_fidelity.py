@@ -9,7 +9,7 @@ those that converge in both the convergence time is within 25 %.
 
 The default set is the one the README reports: every shipped scenario with a JSBSim fleet but
 ``paper_ideal`` (no JSBSim), plus 21 flights of them with other seeds (``DEFAULT_SEEDS``; a seed changes the
-initial states and the delays, and the turbulence where there is one). About 25 minutes on 2 workers.
+initial states and the delays, and the turbulence where there is one). About 3 minutes on 2 workers.
 
 Usage: ``python benchmarks/pointmass_fidelity.py [--flights paper:1,2 swarm10:10] [--workers 2] [--out FILE]``.
 JSON on stdout and in ``--out``.
