@@ -35,7 +35,7 @@ import numpy as np
 from cosim import coordinator, metrics
 from cosim import pointmass as pm
 from cosim.flight.excitation import Condition
-from cosim.flight.identify import PROJECT_ROOT, _flight_dict
+from cosim.flight.identify import PROJECT_ROOT, flight_dict
 from cosim.scenario import load_scenario, scenario_from_dict
 
 
@@ -61,7 +61,7 @@ def measure(sc, duration_s: float, seeds: list[int]) -> dict[str, dict[str, floa
     fits = []
     for seed in seeds:
         cond = TurbulentCondition(sc.agents.aircraft, speed, -float(sc.reference.position_m[2]),
-                                  _flight_dict(sc.flight), sc.flight.fdm_rate_hz, PROJECT_ROOT,
+                                  flight_dict(sc.flight), sc.flight.fdm_rate_hz, PROJECT_ROOT,
                                   environment=environment, seed=seed)
         record = cond.fly("along", np.zeros(round(duration_s / cond.dt_s) + 1))
         a = record.realised[round(10.0 / cond.dt_s):]

@@ -479,7 +479,7 @@ def test_cross_bandwidth_brackets_a_stop(aerosonde20):
     r = aerosonde20.response
     omega = r.envelope.bandwidth_rad_s["cross"]
     assert omega is not None and r.envelope.bandwidth_search_rad_s[0] < omega < r.envelope.bandwidth_search_rad_s[1]
-    cond = Condition("aerosonde", 20.0, 300.0, ident_mod._flight_dict(None), r.fdm_rate_hz, PROJECT_ROOT)
+    cond = Condition("aerosonde", 20.0, 300.0, ident_mod.flight_dict(None), r.fdm_rate_hz, PROJECT_ROOT)
     amplitude = r.envelope.bandwidth_amplitude_mps2["cross"]
     hits = []
     for w in (omega / 1.25, omega * 1.25):
@@ -490,7 +490,7 @@ def test_cross_bandwidth_brackets_a_stop(aerosonde20):
 
 @pytest.mark.jsbsim
 def test_identification_of_an_axis_is_deterministic(aerosonde20):
-    cond = Condition("aerosonde", 20.0, 300.0, ident_mod._flight_dict(None), aerosonde20.response.fdm_rate_hz,
+    cond = Condition("aerosonde", 20.0, 300.0, ident_mod.flight_dict(None), aerosonde20.response.fdm_rate_hz,
                      PROJECT_ROOT)
     plan = excitation_plan(DT)
     amplitude = aerosonde20.response.excitation["amplitude_mps2"]["vertical"]

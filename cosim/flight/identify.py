@@ -720,7 +720,7 @@ def measure_envelope(cond: Condition) -> Envelope:
 # ----------------------------------------------------------------------------------------------
 # identification, cache
 # ----------------------------------------------------------------------------------------------
-def _flight_dict(flight) -> dict[str, Any]:
+def flight_dict(flight) -> dict[str, Any]:
     """The ``[flight]`` section as validated JSON-ready data (None: the defaults)."""
     from cosim.scenario import FlightConfig
 
@@ -760,7 +760,7 @@ def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float
     Parameters as in :func:`identify`. Returns the :class:`Identification` (response and records).
     """
     root = Path(root) if root is not None else PROJECT_ROOT
-    fl = _flight_dict(flight)
+    fl = flight_dict(flight)
     _check_inputs(aircraft, float(speed_mps), float(altitude_m), float(fdm_rate_hz), fl, root)
     cond = Condition(aircraft, speed_mps, altitude_m, fl, fdm_rate_hz, root)
     box = acceleration_box(cond)
@@ -823,7 +823,7 @@ def cache_key(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_hz: f
     h = hashlib.sha256()
     meta = {"version": IDENTIFY_VERSION, "jsbsim": version("jsbsim"), "aircraft": aircraft,
             "speed_mps": float(speed_mps), "altitude_m": float(altitude_m), "fdm_rate_hz": float(fdm_rate_hz),
-            "flight": {**_flight_dict(flight), "fdm_rate_hz": float(fdm_rate_hz), "lag_compensation_s": 0.0}}
+            "flight": {**flight_dict(flight), "fdm_rate_hz": float(fdm_rate_hz), "lag_compensation_s": 0.0}}
     h.update(json.dumps(meta, sort_keys=True).encode())
     for path in _source_files(aircraft, root):
         rel = path.relative_to(root) if path.is_relative_to(root) else path.name
