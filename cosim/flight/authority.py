@@ -16,9 +16,11 @@ the last state only) write the last state's derivative as
 below the limit L it is the identified response, unchanged; at the limit the state is driven at L against
 its own damping d. On the cross-track axis x_r is the rate of the realised acceleration (m/s^3), v the part
 the aileron drives and d the airframe's own damping of it: a reversal at the stop accelerates at L and its
-rate settles at L / d -- a roll-acceleration and a roll-rate limit. The Aerosonde at 20 m/s: d = 8.3 1/s,
-L = 169 m/s^4 (17 rad/s^2 of bank acceleration, a rate limit of 20.5 m/s^3, 120 deg/s of bank), which brings
-the error at +-6 m/s^2 from 1.8 to 0.28 m/s^2 RMS.
+rate settles at L / d -- a roll-acceleration and a roll-rate limit. The Aerosonde at 20 m/s, fitted to
+reversals at 0.3 and 0.9 of the box (:func:`cosim.flight.identify.measure_authority`): d = 10.2 1/s,
+L = 204 m/s^4 (21 rad/s^2 of bank acceleration, a rate limit of 20 m/s^3 of cross-track acceleration, about
+120 deg/s of bank); on the validation reversals at 0.6 of the box, 1 s a side, the variance accounted for
+goes from 0.825 (linear) to 0.991.
 
 :class:`SurfaceAuthority` holds (d, L); :func:`fit_authority` fits them to flown reversals with the linear
 response fixed; :class:`LimitedStep` steps the two modes exactly (the point-mass model and the fit use the
