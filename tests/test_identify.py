@@ -399,7 +399,7 @@ def test_every_axis_is_fitted_in_the_linear_range_and_validates(aerosonde20):
 
 
 @pytest.mark.jsbsim
-@pytest.mark.slow  # about 12 s each
+@pytest.mark.slow  # about 40 s each (the surface authority flies reversals at four airspeeds)
 @pytest.mark.parametrize("speed", [18.0, 30.0])
 def test_identification_at_the_edges_of_the_speed_range(speed):
     """Near the speed floor (17.8 m/s) and the top speed (32.3 m/s) the identification flies and fits to the
