@@ -409,6 +409,9 @@ def test_identification_at_the_edges_of_the_speed_range(speed):
     for name, ax in r.axes.items():
         assert ax.vaf_validation > 0.95, name
         assert 0.8 < ax.gain < 1.2, name
+    # the bank reversals of the surface authority fly there too, and the limit explains them
+    cross = r.axes["cross"].authority
+    assert cross is not None and cross["selected"] and cross["vaf_limited"] > cross["vaf_linear"]
 
 
 @pytest.mark.jsbsim
