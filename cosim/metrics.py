@@ -148,8 +148,10 @@ def summarize(result: RunResult, tolerance_m: float = 1.0, dwell_s: float = 0.0)
 
 def gap_decomposition(result: RunResult) -> dict[str, Any]:
     """Where the ideal reference and JSBSim part: RMS distances (m) along the chain ideal -> point mass with the
-    envelope only -> point mass with envelope and lag -> JSBSim. The first link is what the envelope explains,
-    the second what the lag explains, the last the rest (everything the point-mass model leaves out).
+    envelope only -> point mass with the envelope and the identified response (its lags, and where identified the
+    surface authority and the couplings between the axes) -> JSBSim. The first link is what the envelope
+    explains, the second what the response explains (``lag_explains_rms_m``), the last the rest (everything the
+    point-mass model leaves out).
 
     Every link is measured over one window, the samples where every model of the chain is finite (``window_s``):
     a model that a monitor stopped early would otherwise be compared over a shorter flight than the others."""

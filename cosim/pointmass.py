@@ -200,11 +200,12 @@ class PointMassModel:
         along-track box)."""
         lags = aircraft_lags(response) if lag else None
         env = PointMassEnvelope.from_identification(response, scenario) if envelope else None
-        parts = [p for p, on in (("envelope", envelope), ("lag", lag)) if on]
         authority = {axis: resp.surface_authority for axis, resp in response.axes.items()
                      if resp.surface_authority is not None} if lag else {}
         couplings = coupling_lags(response) if lag else ()
-        return cls(lags, env, "point mass with " + (" and ".join(parts) if parts else "nothing"), authority or None,
+        parts = [p for p, on in (("envelope", envelope), ("lag", lag), ("surface authority", bool(authority)),
+                                 ("couplings", bool(couplings))) if on]
+        return cls(lags, env, "point mass with " + (", ".join(parts) if parts else "nothing"), authority or None,
                    couplings)
 
 

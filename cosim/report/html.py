@@ -392,7 +392,8 @@ def gap_table(gap: dict[str, Any] | None) -> Table | None:
     rows = [["ideal reference to JSBSim", fmt(gap.get("ideal_to_jsbsim_rms_m"))],
             ["ideal -> point mass with the envelope: what the envelope explains",
              fmt(gap.get("envelope_explains_rms_m"))],
-            ["-> point mass with envelope and lag: what the lag explains", fmt(gap.get("lag_explains_rms_m"))],
+            ["-> point mass with the envelope and the identified response (lags, roll authority, couplings): what "
+             "the response explains", fmt(gap.get("lag_explains_rms_m"))],
             ["-> JSBSim: the rest (what the point-mass model leaves out)", fmt(gap.get("rest_rms_m"))]]
     if gap.get("window_s"):  # every link over the samples all four models flew
         rows.append(["compared from - to (s)", _span(gap["window_s"])])
