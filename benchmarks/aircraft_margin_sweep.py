@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import sys
 import time
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from _output import emit  # noqa: E402  (benchmarks/, the script's own folder)
 
 AXIS_INDEX = {"along": 0, "cross": 1, "vertical": 2}  # NED components of the path axes at course 0
 MODELS = ("reference", "pointmass", "jsbsim")
@@ -141,9 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         out["axes"][axis] = {"growth_rate_per_s": rates,
                              "measured_margin_s": {m: crossing(delays, r) for m, r in rates.items()}}
     out["wall_time_s"] = time.perf_counter() - began
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2))
-    print(json.dumps(out, indent=2))
+    emit(out, args.out)
     return 0
 
 

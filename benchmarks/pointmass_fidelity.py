@@ -18,7 +18,6 @@ JSON on stdout and in ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from _output import emit  # noqa: E402  (benchmarks/, the script's own folder)
 
 SHIPPED = ("paper", "paper_tracking", "lowgain_k3", "lowgain_k3_designed", "ring5_vee", "ring5_vee_designed",
            "paper_faults", "paper_wind", "swarm10", "swarm30")
@@ -98,9 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         rows = list(pool.map(fly, *zip(*flights, strict=True)))
     out = {"summary": summarise(rows), "flights": rows, "wall_time_s": round(time.perf_counter() - began, 1)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2))
-    print(json.dumps(out, indent=2))
+    emit(out, args.out)
     return 0
 
 
