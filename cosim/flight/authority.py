@@ -123,10 +123,13 @@ class LimitedStep:
 
     def __call__(self, x: np.ndarray, u: np.ndarray, speed_mps: np.ndarray | None = None) -> np.ndarray:
         """The next states ``(n, r)`` from ``x`` ``(n, r)`` under the commands ``u`` ``(n,)`` at the airspeeds
-        ``speed_mps`` ``(n,)`` (None: the first speed of the schedule)."""
+        ``speed_mps`` ``(n,)``; None only for an authority measured at one speed (a schedule needs them)."""
         linear = x @ self.phi.T + u[:, None] * self.gam[None, :]
-        speed = np.full(u.shape, self.authority.speeds_mps[0]) if speed_mps is None else speed_mps
-        d, lim = self.authority.at(speed)
+        if speed_mps is None:
+            if len(self.authority.speeds_mps) > 1:
+                raise ValueError("an authority scheduled on airspeed needs the airspeeds")
+            speed_mps = np.full(u.shape, self.authority.speeds_mps[0])
+        d, lim = self.authority.at(speed_mps)
         v = x @ self.row + d * x[:, -1] + self.gain * u
         over = np.abs(v) > lim
         if not over.any():

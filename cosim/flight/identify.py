@@ -219,6 +219,15 @@ class AxisResponse:
         return SurfaceAuthority(a["damping_per_s_at"], a["limit_at"], a["speeds_mps"])
 
     @property
+    def condition_authority(self):
+        """The authority fitted at the identification's own speed (kept or not), as its VAFs were measured; None
+        where none was measured."""
+        from cosim.flight.authority import SurfaceAuthority
+
+        a = self.authority
+        return None if not a else SurfaceAuthority(a["damping_per_s"], a["limit"])
+
+    @property
     def params(self) -> dict[str, float]:
         """The selected model's parameters by the names of :data:`cosim.flight.lti_fit.MODELS`."""
         values = {"gain": self.gain, "dead_time_s": self.dead_time_s, "time_constant_s": self.time_constant_s,

@@ -44,7 +44,7 @@ def _authority_row(left, right, rec, axis) -> None:
                               simulate(lin_a, lin_b, lin_c, axis.dead_time_s, rec.command_mps2, rec.dt_s, None)),
                    "limited": (f"with the authority (VAF {a['vaf_limited']:.3f})",
                                simulate(lin_a, lin_b, lin_c, axis.dead_time_s, rec.command_mps2, rec.dt_s,
-                                        axis.surface_authority or _single(a)))}
+                                        axis.condition_authority))}
     _panel(left, rec.t_s, rec.command_mps2, rec.realised_mps2, predictions, "limited", np.ones(rec.t_s.size, bool))
     left.set_title(f"{_LABELS[axis.axis]}, validation reversals at {a['validation_amplitude_mps2']:.2f} m/s^2: "
                    f"d {a['damping_per_s']:.2f} 1/s, L {a['limit']:.0f}", fontsize=8, loc="left")
@@ -56,12 +56,6 @@ def _authority_row(left, right, rec, axis) -> None:
     right.set_ylabel("m/s$^3$")
     right.grid(True, alpha=0.3)
     right.set_title("surface authority on airspeed (rate limit of the realised acceleration)", fontsize=8, loc="left")
-
-
-def _single(a: dict):
-    from cosim.flight.authority import SurfaceAuthority
-
-    return SurfaceAuthority(a["damping_per_s"], a["limit"])
 
 
 def identification_figure(ident: Identification) -> Figure:
