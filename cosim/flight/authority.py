@@ -32,10 +32,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 
 from cosim.errors import InputError
+from cosim.flight.lti_fit import held_input_map
 
 #: Reversal signal: rest, +1, -1, +1, rest (s each); the fit flies it at these fractions of the box.
 REVERSAL_HOLDS_S = (0.5, 2.0, 2.0, 2.0, 2.0)
@@ -49,13 +49,10 @@ LIMIT_BOUNDS = (1e-3, 1e6)
 
 
 def exact_step(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(e^{A dt}, int_0^dt e^{A s} ds b) of x' = A x + b u with u held over a step of ``dt`` (s);
-    ``a`` ``(r, r)``, ``b`` ``(r,)``."""
-    r = a.shape[0]
-    big = np.zeros((r + 1, r + 1))
-    big[:r, :r], big[:r, r] = a, b
-    e = scipy.linalg.expm(big * dt)
-    return e[:r, :r], e[:r, r]
+    """:func:`cosim.flight.lti_fit.held_input_map` of one input: ``(e^{A dt}, int_0^dt e^{A s} ds b)``, ``a``
+    ``(r, r)``, ``b`` and the second result ``(r,)``."""
+    phi, gam = held_input_map(a, np.reshape(b, (-1, 1)), dt)
+    return phi, gam[:, 0]
 
 
 @dataclass(frozen=True)

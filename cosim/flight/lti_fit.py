@@ -146,8 +146,9 @@ BANDPASS = ModelKind("bandpass", ("gain", "dead_time_s", "natural_frequency_rad_
 KINDS: dict[str, ModelKind] = {**MODELS, BANDPASS.name: BANDPASS}
 
 
-def _gamma(a: np.ndarray, b: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
-    """(e^{A tau}, int_0^tau e^{A s} ds B) from one matrix exponential of the block matrix [[A, B], [0, 0]]."""
+def held_input_map(a: np.ndarray, b: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """(e^{A tau}, int_0^tau e^{A s} ds B) from one matrix exponential of the block matrix [[A, B], [0, 0]]:
+    x' = A x + B u over tau with u held; ``a`` ``(n, n)``, ``b`` ``(n, m)``."""
     import scipy.linalg
 
     n = a.shape[0]
@@ -187,9 +188,9 @@ def step_average_filter(a: np.ndarray, b: np.ndarray, c: np.ndarray, dead_time_s
     ba = np.zeros((n + 1, 1))
     ba[:n] = b
     d, f = _split_delay(dead_time_s, dt_s)
-    ad, _ = _gamma(aa, ba, dt_s)
-    _, g_late = _gamma(aa, ba, f * dt_s)
-    e_rest, g_rest = _gamma(aa, ba, (1.0 - f) * dt_s)
+    ad, _ = held_input_map(aa, ba, dt_s)
+    _, g_late = held_input_map(aa, ba, f * dt_s)
+    e_rest, g_rest = held_input_map(aa, ba, (1.0 - f) * dt_s)
     b_prev, b_now = e_rest @ g_late, g_rest
     ca = np.zeros((1, n + 1))
     ca[0, n] = 1.0 / dt_s

@@ -162,11 +162,10 @@ class _BlockMap:
         return scipy.linalg.expm(self.a * s)
 
     def _gamma(self, s: float) -> np.ndarray:
-        """int_0^s e^{F r} dr B, from the exponential of the augmented matrix [[F, B], [0, 0]]."""
-        nx, nu = self.nx, self.nb
-        big = np.zeros((nx + nu, nx + nu))
-        big[:nx, :nx], big[:nx, nx:] = self.a, self.b
-        return scipy.linalg.expm(big * s)[:nx, nx:]
+        """int_0^s e^{F r} dr B (:func:`cosim.flight.lti_fit.held_input_map`)."""
+        from cosim.flight.lti_fit import held_input_map
+
+        return held_input_map(self.a, self.b, s)[1]
 
     def _split_input(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         """Over [0, s) from a tick, the plant sees the command of l + 1 ticks ago until theta_f, then that of
