@@ -35,7 +35,7 @@ import numpy as np
 import scipy.optimize
 
 from cosim.errors import InputError
-from cosim.flight.lti_fit import held_input_map
+from cosim.flight.lti_fit import clearly_better, held_input_map
 
 #: Reversal signal: rest, +1, -1, +1, rest (s each); the fit flies it at these fractions of the box.
 REVERSAL_HOLDS_S = (0.5, 2.0, 2.0, 2.0, 2.0)
@@ -211,7 +211,7 @@ class AuthorityFit:
 
     @property
     def selected(self) -> bool:
-        return 1.0 - self.vaf_limited <= 0.75 * (1.0 - self.vaf_linear)
+        return clearly_better(self.vaf_limited, self.vaf_linear)
 
     def to_dict(self) -> dict:
         """Plain data: d, L, both VAFs, whether selected and the amplitudes flown."""

@@ -430,7 +430,7 @@ def select_model(vaf_validation: dict[str, float], at_bound: dict[str, bool] | N
     choice = names[0]
     for name in names[1:]:
         v, v0 = vaf_validation[name], vaf_validation[choice]
-        if not at_bound.get(name, False) and 1.0 - v <= 0.75 * (1.0 - v0):
+        if not at_bound.get(name, False) and lti_fit.clearly_better(v, v0):
             choice = name
     return choice
 
@@ -512,8 +512,9 @@ def fit_couplings(flights: dict, axes: dict, plan: ExcitationPlan, dt_s: float) 
             f = lti_fit.fit(lti_fit.BANDPASS, u, y, dt_s, fit_mask)
             val = lti_fit.vaf(y[plan.validation], f.predict(u, dt_s)[plan.validation])
             share = float(np.sqrt(np.mean(y[plan.fit] ** 2))) / size
+            kept = share >= COUPLING_MIN_SHARE and lti_fit.clearly_better(val, 0.0)  # against no coupling
             out[f"{source}->{target}"] = {**f.params, "vaf_fit": f.vaf_fit, "vaf_validation": val, "share": share,
-                                          "selected": bool(share >= COUPLING_MIN_SHARE and val >= 0.25)}
+                                          "selected": bool(kept)}
     return out
 
 

@@ -302,6 +302,17 @@ def simulate(a: np.ndarray, b: np.ndarray, c: np.ndarray, dead_time_s: float, u:
     return scipy.signal.lfilter(num, den, w)[1:]
 
 
+#: A richer model is worth it when it leaves at most this share of the simpler one's unexplained variance.
+UNEXPLAINED_SHARE = 0.75
+
+
+def clearly_better(vaf_richer: float, vaf_simpler: float) -> bool:
+    """Whether the richer model's VAF leaves at most :data:`UNEXPLAINED_SHARE` of what the simpler one leaves
+    unexplained (the identification's selection rule, for the model kinds, the surface authority and the
+    couplings, whose simpler model is none: VAF 0)."""
+    return 1.0 - vaf_richer <= UNEXPLAINED_SHARE * (1.0 - vaf_simpler)
+
+
 def vaf(measured: np.ndarray, predicted: np.ndarray) -> float:
     """Variance accounted for, 1 - var(measured - predicted) / var(measured) (1 is a perfect fit)."""
     measured = np.asarray(measured, dtype=float)
