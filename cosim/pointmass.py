@@ -518,12 +518,17 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     wind = MeanWind(sc.environment) if air else None
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
+
+    def realised(k: int) -> np.ndarray:  # path-frame accelerations at step k: the lags' (and a study's disturbance)
+        return lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k]
+
     k = 0
+    a_next = realised(0)
     try:
         for k in range(steps + 1):
             t = k * dt
             speed, t_hat, e_chi, e_up = _path_frame(p if wind is None else p - wind(-q[:, 2]))
-            a_path = lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k]
+            a_path = a_next  # the lags have not moved since the last step computed them
             acc = _ned(a_path, t_hat, e_chi, e_up)
             qm, pm = (q, p) if nav is None else nav.measure(k, t, q, p, bcast[k] or ctrl[k])  # what the law sees
             if bcast[k]:
@@ -552,7 +557,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 break
             lags.step(cmd, speed)
             # trapezoid rule for p' = a with the realised acceleration after the step, in the current path frame
-            a_next = lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k + 1]
+            a_next = realised(k + 1)
             acc_next = _ned(a_next, t_hat, e_chi, e_up)
             q = q + dt * p + 0.5 * dt * dt * acc
             p = p + 0.5 * dt * (acc + acc_next)
