@@ -13,7 +13,12 @@ aircraft adds, and nothing else (issue #9):
   agent realises (the parabolic polar fitted to the trims, :func:`fit_drag_polar`: within 0.9 % of JSBSim's
   own pull-up trims of the Aerosonde at 1.2 and 1.4 g, where level-flight drag is 5-20 % short); in the
   normal plane the bank limit keeping the vertical part and the load-factor range, which couples turning and
-  height keeping near the stall margin;
+  height keeping near the stall margin; and the realised along-track acceleration never exceeds full thrust's
+  (:func:`thrust_range`): the identified along response has a lead (guidance and the autopilot overdrive the
+  throttle against the motor's lag), and at full throttle there is nothing left to overdrive. Commanded three
+  times beyond the box for 1.5 s at 20 m/s, JSBSim's Aerosonde realises 2.70 m/s^2 over the last 0.5 s; the
+  lagged command alone made 2.91 and rose up to 0.35 m/s^2 above full thrust, the ceiling makes 2.59
+  (``tests/test_pointmass_thrust.py``);
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
   (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x; and where a surface reaches its stop
   in large manoeuvres (the aileron in a bank reversal), its **authority** (:mod:`cosim.flight.authority`),
@@ -365,11 +370,17 @@ def _along(a_t: np.ndarray, speed: np.ndarray, sin_g: np.ndarray, env: PointMass
     floor = (env.min_speed_mps - speed) / SPEED_TIME_CONSTANT_S
     ceiling = (env.max_speed_mps - speed) / SPEED_TIME_CONSTANT_S
     sat_speed = (a_t < floor) | (a_t > ceiling)
-    lo, hi = lim.along_lo - G0 * sin_g, np.maximum(lim.along_hi, lim.along_lo) - G0 * sin_g
+    lo, hi = thrust_range(lim, sin_g)
     along = np.minimum(np.maximum(np.minimum(np.maximum(a_t, floor), ceiling), lo), hi)
     if thrust_stop is not None:  # step 0 clipped the law's demand: full thrust or none, unless the speed overrides
         along = np.where((thrust_stop > 0) & ~sat_speed, hi, np.where((thrust_stop < 0) & ~sat_speed, lo, along))
     return along, sat_speed
+
+
+def thrust_range(lim: FlownLimits, sin_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(n,)`` (low, high) along-path acceleration (m/s^2) of the thrust range ``lim`` flown on paths of sines
+    ``sin_g``: no thrust and full thrust, less gravity's share ``g sin gamma``."""
+    return lim.along_lo - G0 * sin_g, np.maximum(lim.along_hi, lim.along_lo) - G0 * sin_g
 
 
 def _normal(a_cross: np.ndarray, a_up: np.ndarray, cos_g: np.ndarray, env: PointMassEnvelope, lim: FlownLimits
@@ -443,7 +454,7 @@ def integration_rate_hz(scenario) -> float:
 
 def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: np.ndarray, delay,
                   timeline=None, name: str = "pointmass", air: bool = True,
-                  disturbance_mps2: np.ndarray | None = None) -> tuple[Trajectory, Status]:
+                  disturbance_mps2: np.ndarray | None = None, law=None) -> tuple[Trajectory, Status]:
     """Fly the scenario's loop on point-mass agents from ``(q_init, p_init)`` (``(n, 3)`` each, m and m/s).
 
     Parameters
@@ -472,6 +483,11 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         ``(steps + 1, n, 3)`` path-frame accelerations (along, cross, up; m/s^2) added to the realised ones at
         each integration step (:func:`integration_rate_hz`), for studies of what the model does not carry
         (``benchmarks/turbulence_disturbance_study.py``); None: none.
+    law : optional
+        The control law (``control(t, q, p, q_nb, p_nb, send_time, ...)`` as
+        :class:`cosim.control.formation.FormationLaw`); None: the scenario's formation law. The identification's
+        open-loop excitations (:class:`cosim.flight.excitation.ExcitationLaw`) fly the point masses as they fly
+        JSBSim.
 
     Returns
     -------
@@ -500,7 +516,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     out_index[out_step[out_step <= steps]] = np.nonzero(out_step <= steps)[0]
     timeline = timeline if timeline is not None else FaultTimeline.from_scenario(sc)
     channel = Channel.from_scenario(sc, sc.build_topology().adjacency, delay, timeline=timeline)
-    law = FormationLaw.from_scenario(sc)
+    law = FormationLaw.from_scenario(sc) if law is None else law
     bcast = _ticks(sc.network.broadcast_rate_hz, fdm, steps).tolist()
     ctrl = _ticks(sc.control.control_rate_hz, fdm, steps).tolist()
     lead = float(sc.flight.lag_compensation_s)
@@ -519,11 +535,16 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
 
-    def realised(k: int) -> np.ndarray:  # path-frame accelerations at step k: the lags' (and a study's disturbance)
-        return lags.realised() if disturbance_mps2 is None else lags.realised() + disturbance_mps2[k]
+    def realised(k: int, full_thrust: np.ndarray | None = None) -> np.ndarray:
+        """Path-frame accelerations at step k: the lags', along the path at most ``full_thrust`` ``(n,)`` (the
+        module docstring: the along response's lead has no throttle left there), and a study's disturbance."""
+        a = lags.realised()
+        if full_thrust is not None:
+            a[:, 0] = np.minimum(a[:, 0], full_thrust)
+        return a if disturbance_mps2 is None else a + disturbance_mps2[k]
 
     k = 0
-    a_next = realised(0)
+    a_next = realised(0)  # at rest
     try:
         for k in range(steps + 1):
             t = k * dt
@@ -539,7 +560,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 qh, ph = (qm + lead * (pm - p_ref), pm + lead * (acc - u_ref)) if lead > 0 else (qm, pm)
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
-            cmd, flags = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
+            cmd, flags, limits = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
             j = out_index[k]
             if j >= 0:
                 rec.sample(j, q, p, u, speed, a_path, flags)
@@ -557,7 +578,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 break
             lags.step(cmd, speed)
             # trapezoid rule for p' = a with the realised acceleration after the step, in the current path frame
-            a_next = realised(k + 1)
+            a_next = realised(k + 1, None if limits is None else thrust_range(limits, -t_hat[:, 2])[1])
             acc_next = _ned(a_next, t_hat, e_chi, e_up)
             q = q + dt * p + 0.5 * dt * dt * acc
             p = p + 0.5 * dt * (acc + acc_next)
@@ -568,17 +589,18 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
 
 
 def guidance_command(u: np.ndarray, p: np.ndarray, frame: tuple, a_path: np.ndarray,
-                     envelope: PointMassEnvelope | None) -> tuple[np.ndarray, np.ndarray]:
+                     envelope: PointMassEnvelope | None) -> tuple[np.ndarray, np.ndarray, FlownLimits | None]:
     """Guidance's limits on the law's NED command ``u`` ``(n, 3)``: step 0 (the level box along the ground track
     of ``p``), then steps 1-4 in the air-relative path frame ``frame`` = (airspeed, t, e_chi, e_up). The thrust
     guidance asks is against the drag of the lift the agent realises now (``a_path``, path frame). Returns the
-    path-frame command ``(n, 3)`` and the ``(n, 4)`` flags (along, cross, vertical, speed)."""
+    path-frame command ``(n, 3)``, the ``(n, 4)`` flags (along, cross, vertical, speed) and the limits flown
+    (None without an envelope)."""
     speed, t_hat, e_chi, e_up = frame
     lim = None if envelope is None else envelope.limits(speed, _load_factor(a_path, t_hat))
     boxed, level_flags, stop = clip_level(u, p, speed, envelope, lim)
     cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], envelope, stop, lim)
     flags[:, :3] |= level_flags
-    return cmd, flags
+    return cmd, flags, lim
 
 
 class _Recording:
