@@ -43,7 +43,8 @@ thrust, speed floor/ceiling: the ``sat_*`` channels) or with a control surface a
 (``stop_*`` channels, or a surface command at +-1), over the whole run and over the final window (the
 last ``final_window_s`` or a quarter of the run, whichever is longer). An event (``degraded``) when a flag
 is set for more than ``saturation_share`` of the final window: saturation during acquisition is expected,
-saturation that persists at the end is a limit cycle or an unreachable formation.
+saturation that persists at the end is a limit cycle or an unreachable formation. Not judged in a run shorter
+than twice ``final_window_s`` (:func:`end_tests_apply`: its final window would hold the acquisition).
 
 **Oscillation.** A limit cycle in an agent's bank angle, load factor or formation error over the final
 window: the detrended signal's peak-to-peak amplitude is above ``oscillation_bank_deg`` (bank),
@@ -430,6 +431,14 @@ def oscillation_events(traj: Trajectory, scenario, model: str, cfg) -> list[Even
     return events
 
 
+def end_tests_apply(scenario) -> bool:
+    """Whether the run is long enough for the tests of its end (sustained saturation, oscillation): at least
+    twice ``monitors.final_window_s``, so that the final window lies in the second half of the run, after an
+    acquisition whose saturation is expected. A shorter run is judged without them (and warned about before it
+    flies: :func:`cosim.runner.short_run_events`)."""
+    return float(scenario.duration_s) >= 2.0 * float(scenario.monitors.final_window_s)
+
+
 def saturation_events(traj: Trajectory, model: str, cfg) -> tuple[dict[str, Any], list[Event]]:
     summary, sustained = saturation_summary(traj, cfg)
     fin = final_window(traj.t, cfg, traj.valid())
@@ -456,7 +465,7 @@ def judge(traj: Trajectory, scenario, model: str, status: Status,
     events += [e for e in envelope_events(traj, scenario, model, cfg)
                if stop_event is None or e.kind != stop_event.kind]
     figures: dict[str, Any] = {}
-    if model != "reference" and traj.valid().sum() > 1:
+    if model != "reference" and traj.valid().sum() > 1 and end_tests_apply(scenario):
         figures["saturation"], sat = saturation_events(traj, model, cfg)
         events += sat
         events += oscillation_events(traj, scenario, model, cfg)

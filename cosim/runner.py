@@ -97,21 +97,31 @@ def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
 
 
 def short_run_events(scenario) -> list[Event]:
-    """A warning when ``duration_s`` is too short for the monitors' divergence tests
-    (:func:`cosim.monitors.shortest_divergence_run_s`): a diverging fleet would then end ``not_converged``."""
-    from cosim.monitors import shortest_divergence_run_s
+    """Warnings when ``duration_s`` is too short for the monitors' divergence tests
+    (:func:`cosim.monitors.shortest_divergence_run_s`: a diverging fleet would then end ``not_converged``) or for
+    the tests of the run's end (:func:`cosim.monitors.end_tests_apply`: sustained saturation and oscillation are
+    then not judged)."""
+    from cosim.monitors import end_tests_apply, shortest_divergence_run_s
 
     cfg = scenario.monitors
     fast, slow = shortest_divergence_run_s(cfg)
     t = float(scenario.duration_s)
-    if t >= slow:
-        return []
-    which = ("neither test can fire, so a diverging fleet ends 'not converged'" if t < fast else
-             "only an error that doubles every window is caught; a fleet diverging more slowly ends 'not converged'")
-    return [Event("preflight", "monitors", 0.0, "warning", (), (
-        f"the run ({t:g} s) is too short for the divergence tests ({fast:g} s for an error doubling every window, "
-        f"{slow:g} s for a steady growth; monitors.divergence_window_s = {cfg.divergence_window_s:g} s): {which}; "
-        "fly longer or shorten the window"))]
+    events = []
+    if t < slow:
+        which = ("neither test can fire, so a diverging fleet ends 'not converged'" if t < fast else
+                 "only an error that doubles every window is caught; a fleet diverging more slowly ends "
+                 "'not converged'")
+        events.append(Event("preflight", "monitors", 0.0, "warning", (), (
+            f"the run ({t:g} s) is too short for the divergence tests ({fast:g} s for an error doubling every "
+            f"window, {slow:g} s for a steady growth; monitors.divergence_window_s = {cfg.divergence_window_s:g} s):"
+            f" {which}; fly longer or shorten the window")))
+    if scenario.model != "reference" and not end_tests_apply(scenario):
+        events.append(Event("preflight", "monitors", 0.0, "warning", (), (
+            f"the run ({t:g} s) is too short for the tests of its end: sustained saturation and oscillation are "
+            f"judged over the final window (monitors.final_window_s = {cfg.final_window_s:g} s), which must lie in "
+            f"the second half of the run, after the acquisition; they are not judged; fly at least "
+            f"{2 * cfg.final_window_s:g} s or shorten the window")))
+    return events
 
 
 def region_events(cert: dict[str, Any] | None) -> list[Event]:

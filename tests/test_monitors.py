@@ -49,7 +49,7 @@ def test_a_run_too_short_for_the_tests_is_warned_about():
 
     sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml",
                        {"duration_s": 40.0})
-    (event,) = short_run_events(sc)
+    (event,) = short_run_events(sc)  # 40 s: twice the final window, long enough for the tests of the end
     assert event.severity == "warning" and "only an error that doubles" in event.message
     assert "neither test" in short_run_events(sc.model_copy(update={"duration_s": 20.0}))[0].message
     assert short_run_events(sc.model_copy(update={"duration_s": 120.0})) == []
@@ -117,6 +117,32 @@ def test_saturation_of_a_flight_stopped_early_is_judged_on_what_was_flown():
     _summary, (event,) = saturation_events(traj, "jsbsim", MonitorsConfig())
     assert event.agents == (1,) and event.time_s == 25.0 and event.end_time_s == 45.0
     assert "75 % of the final 20 s flown" in event.message
+
+
+def test_a_run_too_short_for_the_tests_of_its_end_is_not_judged_degraded():
+    """A 10 s flight at its bank limit throughout (an acquisition): in a run shorter than twice the final window
+    the window would hold the acquisition, so no saturation event, and a warning before the flight; the same
+    saturation over the final 20 s of a 60 s run is sustained."""
+    from cosim.monitors import judge
+    from cosim.results import Status, Trajectory
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml")
+
+    def flown(duration_s):
+        t = np.arange(0.0, duration_s + 1e-9, 0.05)
+        q = np.zeros((t.size, 3, 3))
+        sat = np.zeros((t.size, 3))
+        sat[t >= duration_s - 20.0, 0] = 1.0
+        traj = Trajectory(t, q, q.copy(), q.copy(), {"sat_bank": sat})
+        short = sc.model_copy(update={"duration_s": duration_s})
+        return judge(traj, short, "jsbsim", Status("completed", time_s=duration_s))[1], short
+
+    events, short = flown(10.0)
+    assert not [e for e in events if e.kind == "saturation"]
+    assert any("too short for the tests of its end" in e.message for e in short_run_events(short))
+    events, long = flown(60.0)
+    assert [e.agents for e in events if e.kind == "saturation"] == [(0,)]
+    assert not any("tests of its end" in e.message for e in short_run_events(long))
 
 
 def _flown(t, load_g, bank_deg=None):
