@@ -90,8 +90,11 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
 
 
 def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
-    """(margin in s or None = infinite, whether it is the sampled one) of a certificate block."""
-    if block.get("exact_margin_sampled"):
+    """(margin in s or None = infinite, whether it is the sampled one) of a certificate block: the sampled one
+    unless it is only a lower bound (a scan the size limit or the time budget stopped), then the continuous-time
+    law's (a loss of stability below the delay bound is then never one that was not found)."""
+    held = block.get("exact_margin_sampled")
+    if held and not held.get("lower_bound"):
         return block.get("exact_margin_sampled_s"), True
     return block.get("exact_margin_s"), False
 

@@ -104,3 +104,21 @@ def test_the_point_mass_simulation_changes_stability_at_the_sampled_margin():
             "initial": {"kind": "explicit", "positions_m": positions, "velocities_mps": [[20.0, 0.0, 0.0]] * 3}})
         rates.append(_differential_growth(sc, LAGS))
     assert rates[0] < 0 < rates[1], rates
+
+
+def test_a_scan_stopped_by_the_time_budget_is_a_lower_bound():
+    """With no time to scan, the margin is the lower bound of what was verified (0 s here), says so, and lies
+    below the margin of the full scan; the run's pre-flight warning then falls back on the continuous-time
+    law's margin instead of reporting a loss of stability that was never found."""
+    from cosim.runner import _margin
+
+    loop = replace(ideal_loop(parse_topology("complete:3"), 0.2, 0.3, 1.0, 0.0), hold_s=0.05, lags=LAGS,
+                   lead_s=0.1)
+    full = sampled_margin(loop)
+    cut = sampled_margin(loop, budget_s=1e-9)
+    assert not full.lower_bound and cut.lower_bound and "time budget" in cut.method
+    assert 0.0 <= cut.value_s < full.value_s
+    block = {"exact_margin_s": 0.5, "exact_margin_sampled_s": cut.json_value, "exact_margin_sampled": cut.to_dict()}
+    assert _margin(block) == (0.5, False)
+    block["exact_margin_sampled"], block["exact_margin_sampled_s"] = full.to_dict(), full.json_value
+    assert _margin(block) == (full.value_s, True)

@@ -306,6 +306,7 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
     from cosim.limits import RATE_MAX_HZ, check_range
     from cosim.pointmass import aircraft_lags
     from cosim.stability import LoopDescription, loop_margin
+    from cosim.stability.criteria import DEFAULT_BUDGET_S
     from cosim.stability.sampled import sampled_margin
 
     check_range("--lead", lead_s, 0.0, 1.0, "s")
@@ -319,7 +320,7 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
            "aircraft": {"name": aircraft, "speed_mps": speed_mps, "altitude_m": altitude_m, "lead_s": lead_s,
                         "axes": {k: v.describe() for k, v in resp.axes.items()}}}
     if control_rate_hz > 0:
-        held = sampled_margin(replace(loop, hold_s=1.0 / control_rate_hz), continuous=m)
+        held = sampled_margin(replace(loop, hold_s=1.0 / control_rate_hz), continuous=m, budget_s=DEFAULT_BUDGET_S)
         out["aircraft_margin_sampled_s"] = held.json_value
         out["aircraft_margin_sampled"] = held.to_dict()
     return out

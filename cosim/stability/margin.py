@@ -93,6 +93,8 @@ def describe_margin(margin: dict[str, Any] | None, missing: str = "not computed"
             return "infinite" if v is None else (">= " if k in bounded else "") + format(v, ".4g") + " s"
 
         text += " (" + ", ".join(f"{k} {one(k, v)}" for k, v in axes.items()) + ")"
+    if "time budget" in margin.get("method", ""):
+        text += "; " + margin["method"].split("; ", 1)[1]
     return text
 
 

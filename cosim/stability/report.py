@@ -98,7 +98,7 @@ def certify_loop(loop: LoopDescription, criteria: tuple[Criterion, ...] = CRITER
     certs = {c.name: c.certify(loop, options) for c in criteria}
     margin = loop_margin(loop)
     # scanned to twice the loop's delay bound (1 s at least): what a scenario needs to know is whether it has room
-    held = sampled_margin(loop, max(1.0, 2.0 * (loop.effective_max_delay_s or 0.0)), margin)
+    held = sampled_margin(loop, max(1.0, 2.0 * (loop.effective_max_delay_s or 0.0)), margin, options.budget_s)
     violations = _soundness(loop, certs, held if loop.hold_s > 0 else margin)
     literal = literal_offsets(loop) if loop.law == "literal" else None
     return CertificateReport(loop, certs, margin, literal, violations, time.perf_counter() - t0, sampled_margin=held)

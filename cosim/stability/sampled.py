@@ -35,6 +35,7 @@ rate than the control rate (the lifted map would be periodic over several ticks)
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import scipy.linalg
@@ -54,13 +55,16 @@ MAX_LIFTED_SIZE = 1200
 
 
 def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
-                   continuous: ExactMargin | None = None) -> ExactMargin | None:
+                   continuous: ExactMargin | None = None, budget_s: float | None = None) -> ExactMargin | None:
     """The exact constant-delay margin of ``loop`` with its law held ``loop.hold_s`` (module docstring); None
     when it is not computed (no hold, per-link delays, velocity_predict, packets at another rate).
 
     ``continuous``: the continuous-time law's margin (:func:`cosim.stability.margin.loop_margin`), when known:
     the scan of an axis then stops one period beyond it (sampling adds lag; should the loop still be stable
-    there, the value is the lower bound "at least" that, as at ``max_scan_s``)."""
+    there, the value is the lower bound "at least" that, as at ``max_scan_s``). ``budget_s``: the wall time the
+    scan may take (s, shared equally by the axes; None: no limit); an axis whose share runs out has the lower
+    bound "at least" the largest delay found stable (a fast law makes the lifted map large: the paper's loop at
+    120 Hz took over 10 minutes per axis)."""
     period = float(loop.hold_s)
     if period <= 0 or loop.per_link or loop.law == "velocity_predict":
         return None
@@ -72,24 +76,34 @@ def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
     subs = invariant_subspaces(loop.topology, loop.alpha)
     per_axis: dict[str, float] = {}
     bounded_axes: list[str] = []
+    timed_out: list[str] = []
+    share = None if budget_s is None else float(budget_s) / len(loop.axes)
     for axis in loop.axes:
         blocks = [_BlockMap(loop, axis, sub.k, sub.a, period) for sub in subs]
+        deadline = math.inf if share is None else time.perf_counter() + share
 
-        def radius(d: float, blocks=blocks) -> float:
+        def radius(d: float, blocks=blocks, deadline=deadline) -> float:
             if max(b.size(d, packets) for b in blocks) > MAX_LIFTED_SIZE:
                 raise _TooLarge
+            if time.perf_counter() > deadline:
+                raise _OutOfTime
             return max(b.spectral_radius(d, packets) for b in blocks)
 
-        value, bounded = _first_loss(radius, period, packets, _cap(continuous, axis, period, max_scan_s))
+        value, bounded, out_of_time = _first_loss(radius, period, packets,
+                                                  _cap(continuous, axis, period, max_scan_s))
         per_axis[axis] = value
         if not bounded:
             bounded_axes.append(axis)
+        if out_of_time:
+            timed_out.append(axis)
     axis = min(per_axis, key=per_axis.get)
     how = ("packets every control period, none lost: the latest broadcast that has arrived" if packets else
            "ideal network: the neighbours' state at exactly t - d")
+    method = "spectral radius of the lifted discrete-time loop (cosim.stability.sampled)"
+    if timed_out:
+        method += f"; the scan of {', '.join(timed_out)} stopped at the time budget ({budget_s:g} s)"
     return ExactMargin(per_axis[axis], axis in bounded_axes,
-                       f"shared constant delay, the law sampled and held {period:g} s ({how})",
-                       "spectral radius of the lifted discrete-time loop (cosim.stability.sampled)",
+                       f"shared constant delay, the law sampled and held {period:g} s ({how})", method,
                        {"axis": axis, "lower_bound_axes": bounded_axes}, per_axis if loop.lags is not None else None)
 
 
@@ -105,8 +119,13 @@ class _TooLarge(Exception):
     """The lifted map at this delay exceeds :data:`MAX_LIFTED_SIZE`."""
 
 
-def _first_loss(radius, period: float, packets: bool, max_scan_s: float) -> tuple[float, bool]:
-    """(margin, whether a loss was found within ``max_scan_s`` and the size limit)."""
+class _OutOfTime(Exception):
+    """The axis's share of the time budget is spent."""
+
+
+def _first_loss(radius, period: float, packets: bool, max_scan_s: float) -> tuple[float, bool, bool]:
+    """(margin, whether a loss was found within ``max_scan_s``, the size limit and the time budget, whether the
+    budget stopped the scan)."""
     reached = [0.0]
 
     def checked(d: float) -> float:
@@ -116,9 +135,11 @@ def _first_loss(radius, period: float, packets: bool, max_scan_s: float) -> tupl
         return r
 
     try:
-        return _scan(checked, period, packets, max_scan_s)
+        return (*_scan(checked, period, packets, max_scan_s), False)
     except _TooLarge:
-        return reached[0], False
+        return reached[0], False, False
+    except _OutOfTime:
+        return reached[0], False, True
 
 
 def _scan(radius, period: float, packets: bool, max_scan_s: float) -> tuple[float, bool]:
