@@ -43,8 +43,9 @@ def certificate(scenario, model=None) -> dict[str, Any]:
 
     lags = None if model is None else model.lags
     envelope = None if model is None else model.envelope
+    couplings = () if model is None else model.couplings
     try:
-        return certify_scenario(scenario, lags=lags, envelope=envelope)
+        return certify_scenario(scenario, lags=lags, envelope=envelope, couplings=couplings)
     except Exception as exc:  # any failure of the certificate is reported, not raised
         return {"error": f"{type(exc).__name__}: {exc}"}
 
@@ -82,6 +83,13 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
             f"the aircraft's loop{how} loses stability at a constant delay of {margin:.3g} s, below the scenario's "
             f"delay bound {d:g} s (the ideal loop's margin: {ideal_text})"),
             figures={"aircraft_margin_s": margin, "delay_bound_s": d}))
+    coupled = (craft.get("exact_margin_coupled") or {}).get("value_s")
+    if coupled is not None and coupled < d and (margin is None or coupled < margin):
+        events.append(Event("preflight", "aircraft", 0.0, "warning", (), (
+            f"with the identified couplings between its axes the aircraft's loop (continuous-time law) loses "
+            f"stability at a constant delay of {coupled:.3g} s, below the scenario's delay bound {d:g} s (the axes "
+            f"alone: {'infinite' if margin is None else format(margin, '.3g') + ' s'}; cosim.stability.coupled)"),
+            figures={"aircraft_margin_coupled_s": coupled, "delay_bound_s": d}))
     if not craft.get("certified_by"):
         events.append(Event("preflight", "aircraft", 0.0, "warning", (),
                             "no criterion certifies the aircraft's loop (identified lags, network, the law's hold) "

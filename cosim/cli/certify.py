@@ -105,7 +105,9 @@ def _print_certificate(res: dict[str, Any], title: str) -> None:
         con.print(f"aircraft's loop ({craft['loop'].get('summary', '')}): certified by "
                   f"{', '.join(craft.get('certified_by') or []) or 'no criterion'}; exact margin "
                   f"{describe_margin(craft.get('exact_margin'))}"
-                  + (f"; with the law held at the control rate {describe_margin(held)}" if held else ""),
+                  + (f"; with the law held at the control rate {describe_margin(held)}" if held else "")
+                  + (f"; with the couplings between the axes (continuous-time law) "
+                     f"{describe_margin(craft['exact_margin_coupled'])}" if craft.get("exact_margin_coupled") else ""),
                   highlight=False, markup=False)
     from cosim.stability.region import region_rows
 
@@ -178,7 +180,8 @@ def certify(
 
         model, _error = aircraft_model(sc)  # the aircraft's loop too (its identified response, cached)
         res = certify_scenario(sc, budget_s=limit, max_delay=max_delay, lags=None if model is None else model.lags,
-                               envelope=None if model is None else model.envelope)
+                               envelope=None if model is None else model.envelope,
+                               couplings=() if model is None else model.couplings)
         title = f"{sc.name}: {res['topology']}, alpha = {res['alpha']:g}, gamma = {res['gamma']:g}"
     else:
         from cosim.network.topology import parse_topology
@@ -282,11 +285,14 @@ def margin(
         axes = ", ".join(f"{k} {_fmt_margin(v)}" for k, v in (res["aircraft_margin"]["per_axis"] or {}).items())
         con.print(f"{aircraft}'s loop at {speed:g} m/s, lead {lead:g} s: {_fmt_margin(res['aircraft_margin_s'])} "
                   f"({axes})", highlight=False, markup=False)
-        if res.get("aircraft_margin_sampled"):
-            from cosim.stability.margin import describe_margin
+        from cosim.stability.margin import describe_margin
 
+        if res.get("aircraft_margin_sampled"):
             con.print(f"  with the law held at {control_rate:g} Hz: "
                       f"{describe_margin(res['aircraft_margin_sampled'])}", highlight=False, markup=False)
+        if res.get("aircraft_margin_coupled"):
+            con.print(f"  with the couplings between the axes (continuous-time law): "
+                      f"{describe_margin(res['aircraft_margin_coupled'])}", highlight=False, markup=False)
     if res["crossing"]:
         con.print(f"  first crossing at omega = {res['crossing']['omega_rad_s']:.6g} rad/s", highlight=False)
     if res.get("rightmost_roots_skipped"):
@@ -301,11 +307,14 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
     """``aircraft_margin_s`` and its details: the exact constant-delay margin of the loop with the aircraft's
     identified response per axis (:mod:`cosim.flight.identify`, cached) and the lead ``lead_s``; with
     ``control_rate_hz`` > 0 also ``aircraft_margin_sampled_s``, that of the law sampled and held at that rate
-    with an ideal network (:mod:`cosim.stability.sampled`)."""
+    with an ideal network (:mod:`cosim.stability.sampled`); where the identification kept couplings between the
+    axes, ``aircraft_margin_coupled_s``, the continuous-time law's margin with them
+    (:mod:`cosim.stability.coupled`)."""
     from cosim.flight.identify import identify
     from cosim.limits import RATE_MAX_HZ, check_range
-    from cosim.pointmass import aircraft_lags
+    from cosim.pointmass import aircraft_lags, coupling_lags
     from cosim.stability import LoopDescription, loop_margin
+    from cosim.stability.coupled import coupled_margin
     from cosim.stability.criteria import DEFAULT_BUDGET_S
     from cosim.stability.sampled import sampled_margin
 
@@ -319,6 +328,11 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
     out = {"aircraft_margin_s": m.json_value, "aircraft_margin": m.to_dict(),
            "aircraft": {"name": aircraft, "speed_mps": speed_mps, "altitude_m": altitude_m, "lead_s": lead_s,
                         "axes": {k: v.describe() for k, v in resp.axes.items()}}}
+    couplings = coupling_lags(resp)
+    if couplings:
+        coupled = coupled_margin(top, alpha, gamma, loop.lags, couplings, lead_s, m)
+        out["aircraft_margin_coupled_s"] = coupled.json_value
+        out["aircraft_margin_coupled"] = coupled.to_dict()
     if control_rate_hz > 0:
         held = sampled_margin(replace(loop, hold_s=1.0 / control_rate_hz), continuous=m, budget_s=DEFAULT_BUDGET_S)
         out["aircraft_margin_sampled_s"] = held.json_value

@@ -170,14 +170,17 @@ def _cached(loop: LoopDescription, criteria: tuple[Criterion, ...], options: Opt
 
 def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | None = None,
                      rel_tol: float = 1e-2, criteria: list[str] | None = None,
-                     lags: dict | None = None, envelope=None) -> dict[str, Any]:
+                     lags: dict | None = None, envelope=None, couplings: tuple = ()) -> dict[str, Any]:
     """The certificate of the loop a scenario flies (:func:`cosim.stability.loop.loop_from_scenario`), as a
     JSON-ready dict; with ``model = "both"`` also the reference run's loop under ``"reference"``, and with the
     aircraft's identified response per axis (``lags``, :func:`cosim.pointmass.aircraft_lags`) the aircraft's
     loop under ``"aircraft"`` (the same network and hold, the lags and dead times, the lead compensation).
     With the point-mass envelope (``envelope``, :class:`cosim.pointmass.PointMassEnvelope`) the ``"region"``
     block is the certified region of attraction under its acceleration box and whether the initial state lies
-    inside (:func:`cosim.stability.region.scenario_region`; ``not_applicable`` without an envelope).
+    inside (:func:`cosim.stability.region.scenario_region`; ``not_applicable`` without an envelope). With the
+    identified couplings between the axes (``couplings``, :func:`cosim.pointmass.coupling_lags`) the aircraft
+    block also has ``exact_margin_coupled``, the continuous-time law's margin with them
+    (:mod:`cosim.stability.coupled`), and the certificate ``aircraft_margin_coupled_s``.
 
     The budget, criteria and search come from the scenario's ``[certificate]`` section unless given.
     """
@@ -203,11 +206,29 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
         out["aircraft"] = {k: craft[k] for k in keys}
         out["aircraft_margin_s"] = craft["exact_margin_s"]
         out["aircraft_margin_sampled_s"] = craft["exact_margin_sampled_s"]
+        if couplings:
+            coupled = _coupled(flown, lags, couplings, scenario.flight.lag_compensation_s, craft["exact_margin"])
+            out["aircraft"]["exact_margin_coupled"] = coupled
+            out["aircraft_margin_coupled_s"] = None if coupled is None else coupled["value_s"]
     if any(f.kind in GRAPH_FAULTS for f in scenario.faults):
         out["graphs"] = graphs_in_force(scenario, flown, chosen, options)
         out["graphs_note"] = GRAPHS_NOTE
     out["region"] = _region(scenario, envelope, options.budget_s, lags)
     return out
+
+
+def _coupled(flown: LoopDescription, lags: dict, couplings: tuple, lead_s: float,
+             per_axis: dict[str, Any] | None) -> dict[str, Any] | None:
+    """:func:`cosim.stability.coupled.coupled_margin` of the flown loop's graph and gains as a dict; None where the
+    per-axis margin is not computed."""
+    from cosim.stability.coupled import coupled_margin
+
+    if not per_axis:
+        return None
+    value = math.inf if per_axis["infinite"] else float(per_axis["value_s"])
+    axes = ExactMargin(value, bool(per_axis["lower_bound"]), per_axis["label"], per_axis["method"],
+                       per_axis.get("crossing"))
+    return coupled_margin(flown.topology, flown.alpha, flown.gamma, lags, couplings, float(lead_s), axes).to_dict()
 
 
 #: fault kinds that change the graph the law runs on
