@@ -589,3 +589,24 @@ def test_certificates_cover_each_graph_in_force_and_say_what_they_do_not():
     assert "switching" in cert["graphs_note"]
     assert "graphs" not in certify_scenario(scenario([{"kind": "jitter", "time_s": 1.0, "max_s": 0.01}]),
                                             max_delay=False)
+
+
+def test_the_reference_behind_a_fault_timeline_is_certified_as_it_flies():
+    """With [[faults]] the reference flies behind the packet network and the law held at the control rate
+    (cosim.pointmass.reference_with_faults), not the continuous law on an ideal network: the loop its
+    certificate describes is that one, and a jitter fault's bound adds to its delay bound."""
+    from cosim.stability.loop import loop_from_scenario
+
+    root = Path(__file__).resolve().parent.parent / "scenarios"
+    sc = load_scenario(root / "paper_faults.toml", {"model": "reference"})
+    jittered = sc.model_copy(update={"faults": [*sc.faults, *load_scenario(
+        root / "paper_faults.toml", {"faults": [{"kind": "jitter", "time_s": 1.0, "max_s": 5.0}]}).faults]})
+    for scenario, jitter in ((sc, max((f.max_s for f in sc.faults if f.kind == "jitter"), default=0.0)),
+                             (jittered, 5.0)):
+        for model in ("flown", "reference"):
+            loop = loop_from_scenario(scenario, model)
+            assert loop.semantics == "packet" and loop.hold_s == pytest.approx(1.0 / sc.control.control_rate_hz)
+            assert loop.jitter_s == jitter and loop.lags is None
+    plain = sc.model_copy(update={"faults": []})
+    loop = loop_from_scenario(plain, "reference")
+    assert loop.semantics == "ideal" and loop.hold_s == 0.0

@@ -536,7 +536,9 @@ def loop_from_scenario(scenario, model: Literal["flown", "reference"] = "flown",
     model : str
         ``flown``: the loop of the scenario's flight (JSBSim/point-mass: its network and the law's hold at
         ``control.control_rate_hz``; for ``model = "reference"`` scenarios the reference loop);
-        ``reference``: the ideal reference run (continuous law, ideal network).
+        ``reference``: the ideal reference run (continuous law, ideal network) -- unless the scenario has a
+        ``[[faults]]`` timeline: its reference then flies behind the flown network and timeline with the law
+        held (:func:`cosim.pointmass.reference_with_faults`), and that loop (without lags) is the one described.
     lags : dict, optional
         The aircraft's identified response per axis: gives the aircraft's loop (with the lead
         ``flight.lag_compensation_s``).
@@ -549,13 +551,16 @@ def loop_from_scenario(scenario, model: Literal["flown", "reference"] = "flown",
     base = dict(topology=scenario.build_topology(), alpha=scenario.control.alpha, gamma=scenario.control.gamma,
                 law=scenario.control.law, network_delay_s=d, delay_rate=rho, per_link=per_link,
                 constant_delay_s=constant, reference_speed_mps=float(np.linalg.norm(scenario.reference.velocity_mps)))
-    if model == "reference" or scenario.model == "reference":
+    reference = model == "reference" or scenario.model == "reference"
+    if reference and not scenario.faults:
         return LoopDescription(**base, label="reference: ideal network, continuous law")
+    if reference:
+        lags = None
     packet = net.semantics == "packet"
     k = getattr(net, "max_consecutive_losses", None)
     jitter, loss = _fault_terms(scenario) if packet else (0.0, 0.0)
     hold = 1.0 / float(scenario.control.control_rate_hz)
-    label = ("aircraft" if lags is not None else "flown") + (
+    label = ("aircraft" if lags is not None else "reference behind the fault timeline" if reference else "flown") + (
         f": packets at {net.broadcast_rate_hz:g} Hz" if packet else ": ideal network") + (
         f", law held at {scenario.control.control_rate_hz:g} Hz")
     return LoopDescription(**base, semantics="packet" if packet else "ideal",
