@@ -82,7 +82,7 @@ def check_writable_file(path: Path, option: str) -> Path:
     return path
 
 
-def _cosim_entries(path: Path) -> list[Path]:
+def cosim_entries(path: Path) -> list[Path]:
     """cosim's own output inside ``path`` (top-level files and the sweep folders' cosim-named entries)."""
     found = [path / name for name in dict.fromkeys(RUN_FILES + SWEEP_FILES) if (path / name).is_file()]
     for sub, pattern in SWEEP_DIRS.items():
@@ -143,7 +143,7 @@ def prepare_output_dir(path: str | Path, overwrite: bool = False, sweep: str | N
     path = check_writable(Path(path), option)
     if not path.is_dir():
         return path
-    entries = _cosim_entries(path)
+    entries = cosim_entries(path)
     if not entries:
         return path
     same_sweep = sweep is not None and (

@@ -438,6 +438,16 @@ def test_pipeline_literal_law_and_cosim_report_command(tmp_path):
     empty.mkdir()
     assert main(["report", str(empty)]) == 2
     assert main(["report", str(tmp_path / "missing")]) == 2
+    # Another run's folder as --out: refused (the report would sit beside that run's files) unless --overwrite;
+    # a new folder is fine.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "summary.json").write_text("{}")
+    assert main(["report", str(out), "--out", str(other), "--no-acmi"]) == 2
+    assert not (other / "report.html").exists()
+    assert main(["report", str(out), "--out", str(other), "--no-acmi", "--overwrite"]) == 0
+    assert main(["report", str(out), "--out", str(tmp_path / "new"), "--no-acmi"]) == 0
+    assert (tmp_path / "new" / "report.html").is_file()
 
 
 def test_certificate_view_follows_the_stability_contract():

@@ -15,16 +15,24 @@ def report(
     out: Path | None = typer.Option(None, "--out", "-o", parser=path_option,
                                      help="Where to write report.html (default: RUN_DIR)."),
     acmi: bool = typer.Option(True, "--acmi/--no-acmi", help="Also write the Tacview recording flight.acmi."),
+    overwrite: bool = typer.Option(False, "--overwrite",
+                                   help="Write into an --out folder that holds another run's files (its report.html "
+                                        "and flight.acmi are replaced)."),
 ) -> None:
     """Rebuild the HTML report (and the Tacview flight.acmi) of a saved run."""
     from cosim.errors import InputError
-    from cosim.output import check_writable
+    from cosim.output import check_writable, cosim_entries
     from cosim.report import write_report
     from cosim.results import RunResult
 
     if not run_dir.is_dir():
         raise InputError("RUN_DIR", str(run_dir), "must be an existing folder written by `cosim run`")
     check_writable(out or run_dir)  # before the (slow) load
+    if out is not None and out.is_dir() and out.resolve() != run_dir.resolve() and not overwrite:
+        theirs = cosim_entries(out)
+        if theirs:
+            raise InputError("--out", str(out), f"holds another run's or sweep's files ({theirs[0].name}, ...): the "
+                             "report would sit beside them; choose a new folder or the run's own, or pass --overwrite")
     try:
         result = RunResult.load(run_dir)  # InputError when the folder holds no run
     except InputError:
