@@ -47,6 +47,13 @@ def test_edges_and_weights():
     np.testing.assert_allclose(t.laplacian.sum(axis=1), 0.0)
 
 
+@pytest.mark.parametrize("edges", [[(0, 1), (0, 1)], [(0, 1), (1, 2), (1, 0)]])
+def test_a_repeated_edge_is_refused(edges):
+    """Undirected: [0, 1] and [1, 0] are one edge; a second one (with its own weight) was silently last-wins."""
+    with pytest.raises(InputError, match="each edge once"):
+        topo.from_edges(3, edges, [1.0] * len(edges))
+
+
 @pytest.mark.parametrize(
     "spec, n_expected",
     [("paper", 3), ("complete:4", 4), ("path:5", 5), ("star:6", 6), ("ring:7", 7), ("random:9:0.2:3", 9),

@@ -141,9 +141,15 @@ def from_edges(n: int, edges: list[tuple[int, int]], weights: list[float] | None
     if weights is not None and len(weights) != len(edges):
         raise InputError("topology.weights", weights, f"needs one weight per edge ({len(edges)} edges)")
     a = np.zeros((n, n))
+    seen: dict[frozenset, int] = {}
     for k, (i, j) in enumerate(edges):
         if not (0 <= i < n and 0 <= j < n) or i == j:
             raise InputError("topology.edges", [i, j], f"edges join two different agents in 0..{n - 1}")
+        pair = frozenset((int(i), int(j)))
+        if pair in seen:  # the graph is undirected: [i, j] and [j, i] are one edge, and a second weight is ambiguous
+            raise InputError("topology.edges", [i, j], f"each edge once (undirected: [{i}, {j}] and [{j}, {i}] are "
+                             f"the same edge); it repeats edge {seen[pair]}, {list(edges[seen[pair]])}")
+        seen[pair] = k
         w = 1.0 if weights is None else float(weights[k])
         if not w > 0:
             raise InputError("topology.weights", w, "weights must be > 0")
