@@ -353,6 +353,7 @@ CLI_CASES = [
     ("margin-no-topology", ["margin"], "--topology"),
     ("margin-count-zero", ["margin", "-t", "paper", "--count", "0"], "--count"),
     ("margin-tau-negative", ["margin", "-t", "paper", "--tau", "-1"], "--tau"),
+    ("margin-lead-without-aircraft", ["margin", "-t", "ring:3", "--lead", "5"], "--lead"),
     ("margin-tau-abc", ["margin", "-t", "paper", "--tau", "abc"], "--tau"),
     ("margin-alpha-inf", ["margin", "-t", "paper", "--alpha", "inf"], "alpha"),
     ("margin-alpha-1e300", ["margin", "-t", "paper", "--alpha", "1e300"], "--alpha"),

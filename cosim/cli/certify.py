@@ -250,13 +250,16 @@ def margin(
     """Exact constant-delay margin (imaginary-axis crossings) and the rightmost characteristic roots; with
     --aircraft, also the margin of the aircraft's loop (the identified lags per axis and the lead)."""
     from cosim.errors import InputError
-    from cosim.limits import DELAY_MAX_S, check_range
+    from cosim.limits import DELAY_MAX_S, RATE_MAX_HZ, check_range
     from cosim.network.topology import parse_topology
     from cosim.stability import consensus_margin, consensus_rightmost_roots
     from cosim.stability.error_system import check_gains, symmetry_blocks
 
     top = parse_topology(topology)
     alpha, gamma = check_gains(alpha, gamma, ("--alpha", "--gamma"))
+    # the aircraft's options are checked with or without --aircraft: a bad value is refused, not ignored
+    check_range("--lead", lead, 0.0, 1.0, "s")
+    check_range("--control-rate", control_rate, 0.0, RATE_MAX_HZ, "Hz (0: the continuous-time law only)")
     if not 1 <= count <= MAX_ROOT_COUNT:
         raise InputError("--count", count, f"must be in [1, {MAX_ROOT_COUNT}] roots per delay")
     taus = [check_range("--tau", t, 0.0, DELAY_MAX_S, "s") for t in tau or []]
