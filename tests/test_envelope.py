@@ -55,3 +55,26 @@ def test_idle_deceleration_is_the_hand_calculated_drag():
     lo, hi = along_track_range("aerosonde", PROJECT_ROOT, 300.0, 20.0)
     assert lo == pytest.approx(-drag / MASS, rel=0.03)
     assert hi > 0
+
+
+@pytest.mark.parametrize("climb_mps, flyable", [(1.0, True), (-1.0, True), (5.0, True), (10.0, False),
+                                                (-3.0, False)])
+def test_a_reference_path_the_aircraft_cannot_hold_its_speed_on_is_refused(climb_mps, flyable):
+    """At 20 m/s the Aerosonde climbs at full throttle up to asin((T_max - D) / (m g)) and descends with the
+    throttle closed down to asin(-D / (m g)) (its glide): a steeper reference path is refused before any flight,
+    naming the field and the range; 1 m/s up or down (2.9 deg) and 5 m/s up (14 deg) are flown."""
+    from cosim.errors import InputError
+    from cosim.flight.envelope import check_reference_envelope
+    from cosim.scenario import load_scenario
+
+    sc = load_scenario(PROJECT_ROOT / "scenarios" / "paper.toml",
+                       {"reference.velocity_mps": [math.sqrt(400.0 - climb_mps**2), 0.0, -climb_mps]})
+    if flyable:
+        check_reference_envelope(sc, PROJECT_ROOT)
+        return
+    lo, hi = along_track_range("aerosonde", PROJECT_ROOT, 300.0, 20.0)
+    with pytest.raises(InputError, match="holds its airspeed there on paths from") as err:
+        check_reference_envelope(sc, PROJECT_ROOT)
+    assert err.value.field == "reference.velocity_mps"
+    assert f"{math.degrees(math.asin(hi / 9.80665)):+.1f} deg" in str(err.value)
+    assert f"{math.degrees(math.asin(lo / 9.80665)):.1f} deg" in str(err.value)

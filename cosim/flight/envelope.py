@@ -160,7 +160,7 @@ def check_reference_envelope(scenario, root: Path | str) -> None:
     q0(t) = q0(0) + p0 t + u0 t^2 / 2 must stay within the straight-and-level range at its altitude
     (:func:`level_flight`; ``flight.min_speed_mps`` / ``max_speed_mps`` narrow it), and at the start and the
     end its acceleration within the guidance's box (module docstring). A climbing or descending reference
-    is judged by its speed only (the guidance's box is that of level flight), and one that descends
+    must also be a path the aircraft can hold its speed on (:func:`_check_path_angle`), and one that descends
     through ``flight.min_altitude_m`` is flyable: the run's altitude monitor stops it there. Cost: a few
     trims, cached per process.
     """
@@ -192,10 +192,29 @@ def check_reference_envelope(scenario, root: Path | str) -> None:
             raise InputError(field, f"{what}{where}",
                              f"'{model}' can follow a reference at {altitude:.0f} m between {low:.2f} m/s ({why_low}) "
                              f"and {high:.2f} m/s ({why_high})")
+        _check_path_angle(model, root, altitude, p - w, field, where)
     if not np.any(u0):
         return
     for t in (0.0, float(scenario.duration_s)):
         _check_acceleration(scenario, root, q00 + p00 * t + 0.5 * u0 * t * t, p00 + u0 * t, u0, t)
+
+
+def _check_path_angle(model: str, root, altitude_m: float, p_air: np.ndarray, field: str, where: str) -> None:
+    """A climb or descent the aircraft cannot hold its airspeed on: gravity's share along the path g sin(gamma)
+    must lie within the along-track range of level flight at that airspeed, [-D / m (throttle idle),
+    (T_max - D) / m (full throttle)] (a steeper climb loses speed at full throttle, a steeper descent gains it
+    with the throttle closed: no airbrakes)."""
+    speed = float(np.linalg.norm(p_air))
+    sin_gamma = -float(p_air[2]) / speed
+    if sin_gamma == 0.0:
+        return
+    lo, hi = along_track_range(model, root, altitude_m, speed)
+    if lo <= G0 * sin_gamma <= hi:
+        return
+    limits = (math.degrees(math.asin(max(-1.0, lo / G0))), math.degrees(math.asin(min(1.0, max(hi, 0.0) / G0))))
+    raise InputError(field, f"a path of {math.degrees(math.asin(sin_gamma)):+.1f} deg at {speed:.2f} m/s{where}",
+                     f"'{model}' holds its airspeed there on paths from {limits[0]:.1f} deg (a descent with the "
+                     f"throttle closed) to {limits[1]:+.1f} deg (a climb at full throttle)")
 
 
 def _check_acceleration(scenario, root, q: np.ndarray, p: np.ndarray, u0: np.ndarray, t: float) -> None:
