@@ -78,6 +78,16 @@ def test_margin_command(capsys):
     assert res["rightmost_roots"][0]["roots"][0]["real"] < 0
 
 
+def test_margin_text_shows_only_confirmed_roots(capsys):
+    """A lone agent has no delayed term: s^2 + s + 1 = 0, roots -0.5 +- 0.866j at every delay. The collocation
+    offers further candidates that the refinement does not confirm; the text shows the root alone and says how
+    many candidates it left out."""
+    assert main(["margin", "-t", "complete:1"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("tau = 1 s")]
+    assert lines and lines[0].startswith("tau = 1 s: -0.5+0.866j") and "unconfirmed candidate" in lines[0]
+    assert lines[0].count("j") == 1 + lines[0].count("json")
+
+
 @pytest.mark.parametrize(
     "args, field",
     [

@@ -301,8 +301,13 @@ def margin(
     if res.get("rightmost_roots_skipped"):
         con.print(f"rightmost roots skipped: {res['rightmost_roots_skipped']}", highlight=False)
     for item in res["rightmost_roots"]:
-        roots = ", ".join(f"{r['real']:+.4g}{r['imag']:+.4g}j" for r in item["roots"])
-        con.print(f"tau = {item['tau_s']:g} s: {roots}", highlight=False)
+        # a candidate the Newton refinement did not confirm is no root of the characteristic equation (a lone
+        # agent has no delayed term: only -0.5 +- 0.866j are roots; the discretisation offers more)
+        kept = [r for r in item["roots"] if r.get("refined", True)]
+        roots = ", ".join(f"{r['real']:+.4g}{r['imag']:+.4g}j" for r in kept) or "none confirmed"
+        dropped = len(item["roots"]) - len(kept)
+        note = f" ({dropped} unconfirmed candidate(s) not shown; --json lists them)" if dropped else ""
+        con.print(f"tau = {item['tau_s']:g} s: {roots}{note}", highlight=False)
 
 
 def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: float, altitude_m: float,
