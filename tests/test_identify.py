@@ -367,14 +367,17 @@ def test_cli_json_and_out(fake_flights, tmp_path, capsys):
 
 
 @pytest.mark.jsbsim
-@pytest.mark.parametrize("args", [["concorde"], ["aerosonde", "--speed", "14"]])
-def test_cli_bad_aircraft_or_speed_exit_2(args, monkeypatch, tmp_path, capsys):
+@pytest.mark.parametrize("args, option", [(["concorde"], "AIRCRAFT"), (["aerosonde", "--speed", "14"], "--speed"),
+                                          (["aerosonde", "--altitude", "15000", "--speed", "45"], "--altitude")])
+def test_cli_bad_aircraft_speed_or_altitude_exit_2_naming_the_option(args, option, monkeypatch, tmp_path, capsys):
+    """The message names the option to change: at 15000 m the Aerosonde cannot fly straight and level at any
+    speed (its 1.1 x stall floor, 42.3 m/s, does not trim), so it is the altitude, not the speed."""
     from cosim.cli import main
 
     monkeypatch.setenv("COSIM_CACHE_DIR", str(tmp_path))
     assert main(["identify", *args]) == 2
     err = capsys.readouterr().err
-    assert ("aircraft" in err or "stall" in err) and "Traceback" not in err
+    assert err.startswith(f"error: {option}") and "Traceback" not in err
 
 
 # ----------------------------------------------------------------------------------------------

@@ -761,6 +761,17 @@ def _check_inputs(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_h
     check_range("fdm_rate_hz", fdm_rate_hz, MIN_FDM_RATE_HZ, 2000.0, "Hz")
     floor = flight["min_altitude_m"] + FLOOR_CLEARANCE_M  # the excitation moves the aircraft up and down a little
     check_range("altitude_m", altitude_m, floor, 20000.0, f"m ({FLOOR_CLEARANCE_M:g} m above flight.min_altitude_m)")
+    from cosim.flight.envelope import level_flight
+
+    try:
+        lf = level_flight(aircraft, root, altitude_m)
+    except FlightSetupError as exc:
+        raise InputError("altitude_m", altitude_m, f"must be an altitude where '{aircraft}' can fly straight and "
+                         f"level; there {exc}") from None
+    if not lf.min_speed_mps <= speed_mps <= lf.top_speed_mps:
+        raise InputError("speed_mps", speed_mps, f"must be in '{aircraft}''s straight-and-level range at "
+                         f"{altitude_m:g} m: {lf.min_speed_mps:.2f} (1.1 x stall) to {lf.top_speed_mps:.2f} m/s "
+                         "(its top speed at full throttle)")
 
 
 def run_identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float = 300.0, *,
