@@ -175,7 +175,13 @@ class TopologyConfig(_Section):
                 raise InputError("topology.edges", self.edges, "kind = 'edges' needs a list of [i, j] pairs")
             t = topo.from_edges(n, list(self.edges), self.weights)
         else:
-            t = {"complete": topo.complete, "path": topo.path, "star": topo.star, "ring": topo.ring}[self.kind](n)
+            build = {"complete": topo.complete, "path": topo.path, "star": topo.star, "ring": topo.ring}[self.kind]
+            try:
+                t = build(n)
+            except InputError as exc:  # the graph's own size field is agents.count in a scenario
+                if not exc.field.endswith(".n"):
+                    raise
+                raise InputError("agents.count", n, f"topology.kind = '{self.kind}': {exc.allowed}") from None
         if self.weight != 1.0:
             t = topo.Topology(t.adjacency * self.weight, t.name)
         return t

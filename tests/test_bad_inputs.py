@@ -108,6 +108,10 @@ SCENARIO_CASES = [
     # topology
     ("topology-unknown", REFERENCE, {"topology.kind": "hexagon"}, "topology.kind"),
     ("topology-paper-4", REFERENCE, {"agents.count": 4, "agents.formation": "line"}, "paper"),
+    ("ring-of-two", REFERENCE, {"topology.kind": "ring", "agents.count": 2, "agents.formation": "line"},
+     "agents.count: got 2; topology.kind = 'ring'"),
+    ("edges-repeated", REFERENCE, {"topology.kind": "edges", "topology.edges": [[0, 1], [1, 0], [1, 2]]},
+     "each edge once"),
     ("random-no-probability", REFERENCE, {"topology.kind": "random", "topology.seed": 1}, "probability"),
     ("random-probability-2", REFERENCE, {"topology.kind": "random", "topology.probability": 2.0,
                                          "topology.seed": 1}, "probability"),
