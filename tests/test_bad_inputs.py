@@ -354,6 +354,7 @@ CLI_CASES = [
     ("certify-criteria-empty", ["certify", "-t", "paper", "--rho", "0.3", "--criteria", ","], "--criteria"),
     ("certify-no-mode", ["certify"], "certify"),
     ("certify-two-modes", ["certify", "--paper-table", "-t", "paper", "--rho", "0.1"], "certify"),
+    ("certify-no-search-no-d", ["certify", "-t", "paper", "--rho", "0.3", "--no-max-delay"], "--no-max-delay"),
     ("margin-no-topology", ["margin"], "--topology"),
     ("margin-count-zero", ["margin", "-t", "paper", "--count", "0"], "--count"),
     ("margin-tau-negative", ["margin", "-t", "paper", "--tau", "-1"], "--tau"),

@@ -173,3 +173,15 @@ def test_an_aircraft_margin_not_computed_is_not_read_as_infinite():
     assert rows["aircraft's loop: exact margin"].startswith("not computed")
     cert["exact_margin_s"] = 1.5  # above the bound: no such warning
     assert not any("own characteristic equation" in e.message for e in preflight_events(sc, cert))
+
+
+def test_without_d_only_the_search_for_d_star_is_reported():
+    """Without d the question is d*: nothing of the nominal loop the search starts from (its delay bound, the
+    numpy re-check of it) may show up; the paper's LMI certifies every d below its d* = 0.354 s at rate 0.5
+    (README, Table 2), the small-gain certificate every bound."""
+    res = certify_topology(topo.paper(), 1.0, 1.0, 0.5, None, ["paper", "small_gain"])
+    assert "delay in [0, 0.5]" not in res["loop"]["summary"] and "searched (d*)" in res["loop"]["summary"]
+    paper, small = res["criteria"]["paper"], res["criteria"]["small_gain"]
+    assert paper["verified"] is None and paper["status"] == "certified"
+    assert paper["bound"]["value_s"] == pytest.approx(0.354, abs=2e-3) and "every d below 0.354" in paper["reason"]
+    assert small["bound"]["kind"] == "every" and "every delay bound" in small["reason"]

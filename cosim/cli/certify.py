@@ -193,6 +193,9 @@ def certify(
             raise InputError("--rho", None, "required with --topology: the delay-rate bound in [0, 1)")
         alpha, gamma = check_gains(alpha, gamma, ("--alpha", "--gamma"))
         rho, d = check_delay_class(rho, d, ("--rho", "--d"))
+        if d is None and not max_delay:
+            raise InputError("--no-max-delay", None, "without --d the certificate is the search for d* itself; give "
+                             "--d to certify one delay bound without the search")
         res = certify_api(top, alpha, gamma, rho, d, _parse_criteria(criteria),
                           budget_s=DEFAULT_BUDGET_S if budget is None else limit, max_delay=max_delay)
         title = f"{top.name}, alpha = {alpha:g}, gamma = {gamma:g}"

@@ -326,13 +326,19 @@ def certify_topology(topology, alpha: float, gamma: float, rho: float, d: float 
     out["regular"] = topology.is_regular()
     out["rho"] = rho
     out["d"] = d
-    if d is None:  # the question is d* alone
+    if d is None:  # the question is d* alone: nothing of the nominal loop the search starts from is reported
         for entry in out["criteria"].values():
             if entry["status"] in ("certified", "not_certified"):
-                some = entry["bound"]["kind"] == "every" or (entry["bound"]["value_s"] or 0.0) > 0
+                bound = entry["bound"]
+                some = bound["kind"] == "every" or (bound["value_s"] or 0.0) > 0
                 entry["status"] = "certified" if some else "not_certified"
-                entry["reason"] = f"d* search: {entry['bound']['kind']} {entry['bound']['value_s']}"
+                entry["reason"] = (f"d* search at rate <= {rho:g}: " + (
+                    "every delay bound" if bound["kind"] == "every" else
+                    f"every d below {bound['value_s']:.4g} s" if some else "no delay bound > 0"))
             entry["feasible"], entry["delay_s"], entry["decay_rate_per_s"] = None, None, None
+            entry["verified"] = None  # the numpy re-check was of the nominal loop, not of d*
+        out["loop"]["summary"] = out["loop"]["summary"].split("; delay in")[0] + (
+            f"; delay bound searched (d*), rate <= {rho:g}")
     if d is not None and report.margin is not None:
         out["constant_delay_d_stable"] = bool(d < report.margin.value_s)
     if roots:
