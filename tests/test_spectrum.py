@@ -177,3 +177,27 @@ def test_soundness_max_delay_below_margin():
         for crit, const in (("wirtinger", True), ("wirtinger", False), ("jensen", False), ("paper", False)):
             d_star = lmi.max_certified_delay(crit, a, ad, 0.0, constant_delay=const, rel_tol=2e-2).max_delay_s
             assert d_star is not None and d_star <= m, (crit, const, d_star, m)
+
+
+@pytest.mark.parametrize("spec", ["ring:6", "complete:5", "random:8:0.5:3"])
+def test_the_regular_graph_shortcut_gives_the_pencils_eigenvalues(spec):
+    """On a regular graph K = k I and the pencil (K - mu I) v = z A v has z = (k - mu) / lambda for the
+    eigenvalues lambda of A: the shortcut must give the generalised eigenvalues of the pencil itself (computed
+    here with scipy), and a graph that is not regular takes the pencil (the random one here)."""
+    import scipy.linalg
+
+    from cosim.network.topology import parse_topology
+    from cosim.stability.spectrum import consensus_pencil
+
+    adj = np.asarray(parse_topology(spec).adjacency, dtype=float)
+    alpha, gamma = 0.3, 0.4
+    zs = consensus_pencil(adj, alpha, gamma)
+    k = np.diag(adj.sum(axis=1) + alpha)
+    for w in (0.05, 0.7, 3.0, 40.0):
+        mu = w * w / (1.0 + 1j * gamma * w)
+        al, be = scipy.linalg.eig(k - mu * np.eye(len(adj)), adj.astype(complex), right=False,
+                                  homogeneous_eigvals=True)
+        truth = al[np.abs(be) > 1e-9] / be[np.abs(be) > 1e-9]
+        ours = zs(w)
+        assert len(ours) == len(truth)
+        np.testing.assert_allclose(np.sort_complex(ours), np.sort_complex(truth), rtol=1e-8, atol=1e-10)

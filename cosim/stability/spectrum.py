@@ -61,7 +61,19 @@ def consensus_pencil(adjacency: np.ndarray, alpha: float, gamma: float) -> Calla
     ``s = jw``: ``(K - mu I) v = z A v`` with ``mu = w^2 / (1 + j gamma w)``.
     """
     adj = np.asarray(adjacency, dtype=float)
-    k = np.diag(adj.sum(axis=1) + alpha)
+    degrees = adj.sum(axis=1)
+    if np.allclose(degrees, degrees[0], rtol=0, atol=1e-12 * max(1.0, float(degrees[0]))):
+        # a regular graph: K = k I, so z = (k - mu) / lambda for each nonzero eigenvalue lambda of A -- O(n) a
+        # frequency instead of an n x n generalised eigenproblem (complete:200 took minutes)
+        lam = np.linalg.eigvalsh(adj)
+        lam = lam[np.abs(lam) > 1e-12 * max(1.0, float(np.max(np.abs(lam))))]
+        kval = float(degrees[0]) + alpha
+
+        def zs_regular(w: float) -> np.ndarray:
+            return (kval - w * w / (1.0 + 1j * gamma * w)) / lam
+
+        return zs_regular
+    k = np.diag(degrees + alpha)
     eye = np.eye(adj.shape[0])
     adj_c = adj.astype(complex)
 
