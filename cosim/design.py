@@ -58,6 +58,10 @@ class DesignProblem:
         ``(3,)`` largest initial position / velocity error per axis (along, cross, vertical).
     box_mps2 : ndarray or None
         ``(3,)`` half-width of the acceleration box per axis (along, cross, vertical); None: no envelope.
+    couplings : tuple of cosim.pointmass.Coupling
+        The identified couplings between the axes (with ``loop.lags``): gains whose three-axis margin with them
+        (:mod:`cosim.stability.coupled`) is not above the delay bound are rejected -- a constant delay at the
+        bound is one signal of the class the certificate must cover.
     """
 
     loop: LoopDescription
@@ -65,6 +69,7 @@ class DesignProblem:
     spread_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     spread_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     box_mps2: np.ndarray | None = None
+    couplings: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -154,14 +159,24 @@ def design(problem: DesignProblem, weights: tuple[float, ...] | None = None) -> 
             notes.append("no certified gains keep the initial demand inside the cross-track and vertical box for "
                          "this spread: the acquisition will saturate (designed for the decay rate)")
     pool.sort(key=lambda r: -r[0])
-    best = None
-    for _rank, inside, cand, ratio in pool[:REFINE]:
+    best, judged, coupled_out = None, 0, []
+    for _rank, inside, cand, ratio in pool:
+        if judged >= REFINE:
+            break
+        if not _holds_with_couplings(cand, problem.couplings):  # not counted: the next candidate is judged
+            coupled_out.append(f"alpha {cand.alpha:g}, gamma {cand.gamma:g}")
+            continue
+        judged += 1
         exact = _decay(cand, exact=True)
         if exact > 0 and (best is None or exact > best[0]):
             best = (exact, inside, cand, ratio)
+    if coupled_out:
+        notes.append(f"rejected for the couplings between the axes (their three-axis margin is not above the delay "
+                     f"bound, cosim.stability.coupled): {'; '.join(coupled_out)}")
     if best is None:
         raise InputError("design", loop.summary(), "the best-ranked gains are not certified with the exact "
-                         "sampled-data certificate; shorten the delay or the control period")
+                         "sampled-data certificate" + (" or fail with the couplings between the axes" if coupled_out
+                                                        else "") + "; shorten the delay or the control period")
     rate, inside, cand, ratio = best
     weight = float(np.max(cand.topology.adjacency) / max(np.max(loop.topology.adjacency), 1e-12))
     notes += _edge_notes(cand, weight, weights)
@@ -171,6 +186,20 @@ def design(problem: DesignProblem, weights: tuple[float, ...] | None = None) -> 
     cert = certify_loop(cand, by_name(["small_gain", "jensen"]), Options(max_delay=False)).to_dict()
     return Design(cand.alpha, cand.gamma, round(weight, 6), rate, cert, bandwidth(cand),
                   None if ratio is None else [float(x) for x in ratio], inside, notes, len(ranked))
+
+
+def _holds_with_couplings(cand: LoopDescription, couplings: tuple) -> bool:
+    """Whether the candidate's three-axis margin with the ``couplings`` (continuous-time law) exceeds its effective
+    delay bound (True without couplings or lags)."""
+    if not couplings or cand.lags is None:
+        return True
+    from cosim.stability.coupled import coupled_margin
+    from cosim.stability.margin import loop_margin
+
+    plain = replace(cand, hold_s=0.0, semantics="ideal", jitter_s=0.0, per_link=False)
+    per_axis = loop_margin(plain)
+    margin = coupled_margin(cand.topology, cand.alpha, cand.gamma, cand.lags, couplings, cand.lead_s, per_axis)
+    return margin.value_s > float(cand.effective_max_delay_s)
 
 
 def _edge_notes(cand: LoopDescription, weight: float, weights: tuple[float, ...]) -> list[str]:
@@ -195,6 +224,7 @@ def problem_from_scenario(scenario, model=None, response=None) -> DesignProblem:
     from cosim.stability.loop import loop_from_scenario
 
     loop = loop_from_scenario(scenario, "flown", lags=None if model is None else model.lags)
+    couplings = () if model is None else tuple(model.couplings)
     q, p = scenario.initial_state()
     q0, p0, _ = scenario.reference_state(0.0)
     err_q = q - scenario.offsets - q0
@@ -211,7 +241,7 @@ def problem_from_scenario(scenario, model=None, response=None) -> DesignProblem:
         bw = env.bandwidth_rad_s.get("cross")
         box = np.array([min(abs(env.along_mps2[0]), env.along_mps2[1]), env.cross_mps2,
                         min(abs(env.vertical_mps2[0]), env.vertical_mps2[1])])
-    return DesignProblem(loop, None if bw is None else float(bw), spread_m, spread_mps, box)
+    return DesignProblem(loop, None if bw is None else float(bw), spread_m, spread_mps, box, couplings)
 
 
 def write_designed_scenario(scenario, result: Design, path) -> None:

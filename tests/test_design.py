@@ -43,3 +43,33 @@ def test_a_winner_on_the_grid_edge_is_noted_and_an_impossible_limit_refused():
     assert _edge_notes(candidate(loop, 0.5, 0.75, 1.0), 1.0, (1.0, 0.5, 0.25)) == []
     with pytest.raises(InputError):
         design(DesignProblem(held_loop(0.5), bandwidth_rad_s=0.01))  # no gains on the grid are that slow
+
+
+def test_gains_that_fail_with_the_couplings_between_the_axes_are_not_designed():
+    """With the aircraft's lags, a coupling cycle that reverses an axis (gain 1 - 1.5 on one mode of the along /
+    vertical pair: tests/test_coupled_margin.py) leaves no gains stable even without delay: the design refuses
+    and says why; without the coupling the same problem is designed, and its gains' three-axis margin with a
+    mild coupling cycle is above the delay bound."""
+    from dataclasses import replace
+
+    from test_coupled_margin import LAGS
+
+    from cosim.network.topology import parse_topology
+    from cosim.pointmass import Coupling
+    from cosim.stability.coupled import coupled_margin
+
+    top = parse_topology("complete:3")
+    loop = LoopDescription(top, 1.0, 1.0, network_delay_s=0.3, delay_rate=0.3, hold_s=0.05, lags=LAGS, lead_s=0.1)
+    g = LAGS["along"]
+
+    def cycle(eps):
+        scaled = replace(g, c=eps * g.c)
+        return (Coupling("along", "vertical", scaled), Coupling("vertical", "along", scaled))
+
+    with pytest.raises(InputError, match="couplings between the axes"):  # (a bandwidth limit: fewer candidates)
+        design(DesignProblem(loop, bandwidth_rad_s=1.5, couplings=cycle(1.5)))
+    result = design(DesignProblem(loop, bandwidth_rad_s=1.5, couplings=cycle(0.1)))
+    chosen = candidate(loop, result.alpha, result.gamma, result.weight)
+    margin = coupled_margin(chosen.topology, chosen.alpha, chosen.gamma, LAGS, cycle(0.1), 0.1,
+                            loop_margin(replace(chosen, hold_s=0.0)))
+    assert margin.value_s > chosen.effective_max_delay_s

@@ -88,19 +88,20 @@ def _topology_problem(topology: str, d: float | None, rho: float, aircraft: str 
     rho, d = check_delay_class(rho, d, ("--rho", "--d"))
     control_rate = check_range("--control-rate", control_rate, 0.0, RATE_MAX_HZ, "Hz", low_open=True)
     top = parse_topology(topology)
-    lags, bw, box = None, None, None
+    lags, bw, box, couplings = None, None, None, ()
     if aircraft is not None:
         import numpy as np
 
         from cosim.flight.identify import identify
-        from cosim.pointmass import aircraft_lags
+        from cosim.pointmass import aircraft_lags, coupling_lags
 
         with options_named({"aircraft": "--aircraft"}):
             resp = identify(aircraft)
         lags, env = aircraft_lags(resp), resp.envelope
+        couplings = coupling_lags(resp)
         bw = env.bandwidth_rad_s.get("cross")
         box = np.array([min(abs(env.along_mps2[0]), env.along_mps2[1]), env.cross_mps2,
                         min(abs(env.vertical_mps2[0]), env.vertical_mps2[1])])
     loop = LoopDescription(top, 1.0, 1.0, network_delay_s=d, delay_rate=rho, hold_s=1.0 / control_rate, lags=lags,
                            lead_s=0.1 if lags is not None else 0.0, label="design")
-    return DesignProblem(loop, bw, box_mps2=box)
+    return DesignProblem(loop, bw, box_mps2=box, couplings=couplings)

@@ -40,7 +40,7 @@ from cosim.stability.spectrum import _crossings_from, _finite
 
 AXES = ("along", "cross", "vertical")
 #: Points of the frequency grid of the crossing searches.
-GRID_POINTS = 3000
+GRID_POINTS = 1500
 #: An eps within this of [0, 1] on the real line counts as a crossing at zero delay.
 EPS_TOLERANCE = 1e-7
 
