@@ -104,6 +104,7 @@ from cosim.scenario import (
     format_validation_error,
     plain_name,
     read_toml,
+    refuse_sweep_file,
     scenario_from_dict,
 )
 
@@ -301,6 +302,8 @@ def plan_sweep(sweep_file: str | Path) -> SweepPlan:
         base_path = (sweep_file.parent / base).resolve()
         if base_path not in base_cache:
             base_cache[base_path] = read_toml(base_path, f"{source}.base")
+            refuse_sweep_file(base_cache[base_path], base_path, f"{source}.base",
+                              "a sweep's base must be a scenario file (see scenarios/)")
         base_data = base_cache[base_path]
         for label, overrides in _expand_part(part, source):
             for key in overrides:

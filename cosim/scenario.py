@@ -1088,13 +1088,19 @@ def read_toml(path: Path, field: str) -> dict[str, Any]:
         raise InputError(field, str(path), f"must be valid TOML ({exc})") from None
 
 
+def refuse_sweep_file(data: dict[str, Any], path: Path, field: str,
+                      advice: str = "run it with `cosim sweep`, or give a scenario file (see scenarios/)") -> None:
+    """Raise :class:`InputError` on ``field`` when the TOML ``data`` read from ``path`` is a sweep file, not a
+    scenario (it has base/grid/cases/parts and no agents); ``advice`` says what to do."""
+    if "agents" not in data and any(key in data for key in ("base", "grid", "cases", "parts")):
+        raise InputError(field, str(path), f"is a sweep file (it has base/grid/cases/parts): {advice}")
+
+
 def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario TOML file; ``overrides`` maps dotted keys to values."""
     path = Path(path)
     data = read_toml(path, "scenario")
-    if "agents" not in data and any(key in data for key in ("base", "grid", "cases", "parts")):
-        raise InputError("scenario", str(path), "is a sweep file (it has base/grid/cases/parts): run it with "
-                         "`cosim sweep`, or give a scenario file (see scenarios/)")
+    refuse_sweep_file(data, path, "scenario")
     if overrides:
         data = apply_overrides(data, overrides)
     return scenario_from_dict(data, str(path))

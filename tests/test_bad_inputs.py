@@ -407,6 +407,7 @@ SWEEP_CASES = [
     ("unknown-key", 'colour = "red"\n[grid]\nseed = [1]\n', "colour"),
     ("no-base", None, "base"),
     ("missing-base", 'base = "nowhere.toml"\n[grid]\nseed = [1]\n', "nowhere.toml"),
+    ("base-is-a-sweep", 'base = "sweep.toml"\n[grid]\nseed = [1]\n', "a sweep's base must be a scenario file"),
     ("empty-grid", "[grid]\n", "empty"),
     ("empty-values", '[grid]\n"delay.max_delay_s" = []\n', "non-empty"),
     ("grid-unknown-key", '[grid]\n"delay.max_delay" = [0.5]\n', "delay.max_delay"),
