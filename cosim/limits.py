@@ -42,6 +42,9 @@ def check_range(field: str, value: Any, low: float, high: float, unit: str, *, l
         x = math.nan
     inside = math.isfinite(x) and (x > low if low_open else x >= low) and (x < high if high_open else x <= high)
     if not inside:
-        span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
-        raise InputError(field, value, f"must be a finite number in {span} {unit}".rstrip())
+        if math.isinf(high):  # no upper end: "in [0, inf]" beside "finite" read as a contradiction
+            span = f"{'>' if low_open else '>='} {low:g}"
+        else:
+            span = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise InputError(field, value, f"must be a finite number {span} {unit}".rstrip())
     return x
