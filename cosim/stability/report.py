@@ -334,6 +334,8 @@ def certify_topology(topology, alpha: float, gamma: float, rho: float, d: float 
                 entry["status"] = "certified" if some else "not_certified"
                 entry["reason"] = (f"d* search at rate <= {rho:g}: " + (
                     "every delay bound" if bound["kind"] == "every" else
+                    f"every d up to at least {bound['value_s']:.4g} s (where the search stops)"
+                    if bound["kind"] == "at_least" else
                     f"every d below {bound['value_s']:.4g} s" if some else "no delay bound > 0"))
             entry["feasible"], entry["delay_s"], entry["decay_rate_per_s"] = None, None, None
             entry["verified"] = None  # the numpy re-check was of the nominal loop, not of d*
