@@ -17,8 +17,12 @@ aircraft adds, and nothing else (issue #9):
   (:func:`thrust_range`): the identified along response has a lead (guidance and the autopilot overdrive the
   throttle against the motor's lag), and at full throttle there is nothing left to overdrive. Commanded three
   times beyond the box for 1.5 s at 20 m/s, JSBSim's Aerosonde realises 2.70 m/s^2 over the last 0.5 s; the
-  lagged command alone made 2.91 and rose up to 0.35 m/s^2 above full thrust, the ceiling makes 2.59
-  (``tests/test_pointmass_thrust.py``);
+  lagged command alone made 2.91 and rose up to 0.35 m/s^2 above full thrust. Nor does the acceleration reach
+  that ceiling at once: at full throttle the thrust rises as the propeller spins up (a time constant of 0.41 s
+  from the trim at 20 m/s, 0.30 s at 30 m/s, measured in a JSBSim wind tunnel:
+  :func:`cosim.flight.envelope.thrust_rise_s`), so the point masses approach it from their last step's
+  acceleration no faster. Over that pulse they miss JSBSim's realised acceleration by 0.10 m/s^2 RMS (0.45 capped
+  at full thrust alone; the last 0.5 s: 2.71 m/s^2; ``tests/test_pointmass_thrust.py``);
 * the **lag** of guidance + autopilot + airframe, per path axis, as identified from the real JSBSim pipeline
   (:mod:`cosim.flight.identify`): x' = A x + B a_cmd(t - theta), a = C x; and where a surface reaches its stop
   in large manoeuvres (the aileron in a bank reversal), its **authority** (:mod:`cosim.flight.authority`),
@@ -99,6 +103,10 @@ class PointMassEnvelope:
         ``D / m = a V^2 + b / V^2`` fitted to the trims' drag on the speed grid (:func:`fit_drag_polar`). A load
         factor n adds ``(n^2 - 1) b / V^2`` of drag (:meth:`limits`): guidance asks thrust against the drag it
         measures, which includes the turn's. 0: no induced drag (the box is that of level flight).
+    thrust_rise_s : tuple of float
+        On the speed grid, the time constant (s) of the thrust's rise from the trim to full throttle
+        (:func:`cosim.flight.envelope.thrust_rise_s`, a JSBSim wind tunnel): the realised along-track acceleration
+        approaches the full-thrust one no faster (:func:`fly_pointmass`). Empty: no such limit.
     """
 
     speeds_mps: tuple[float, ...]
@@ -111,13 +119,14 @@ class PointMassEnvelope:
     max_speed_mps: float
     max_load_factor: float
     induced_drag_m3ps4: float = 0.0
+    thrust_rise_s: tuple[float, ...] = ()
 
     @classmethod
     def from_identification(cls, response, scenario, points: int = 12) -> PointMassEnvelope:
         """From :class:`cosim.flight.identify.AircraftResponse` and the scenario's aircraft (trims on a grid
         of ``points`` airspeeds between the speed floor and the top speed)."""
         from cosim.coordinator import MIN_SPEED_STALL_FACTOR, PROJECT_ROOT
-        from cosim.flight.envelope import along_track_range
+        from cosim.flight.envelope import along_track_range, thrust_rise_s
 
         env = response.envelope
         alt = response.altitude_m
@@ -131,9 +140,14 @@ class PointMassEnvelope:
         fl = scenario.flight
         along_min = np.array([b[0] for b in boxes])
         _, induced, _ = fit_drag_polar(speeds, -along_min)
+        rise = tuple(thrust_rise_s(scenario.agents.aircraft, PROJECT_ROOT, alt, float(v)) for v in speeds)
         return cls(tuple(speeds.tolist()), tuple(along_min.tolist()), tuple(b[1] for b in boxes), float(cross),
                    (float(vertical[0]), float(vertical[1])), lo_v / MIN_SPEED_STALL_FACTOR, lo_v, hi_v,
-                   float(fl.max_load_factor), float(induced))
+                   float(fl.max_load_factor), float(induced), rise)
+
+    def thrust_rise(self, speed: np.ndarray) -> np.ndarray | None:
+        """``(n,)`` time constant (s) of the thrust's rise at the airspeeds ``speed``, or None (no limit)."""
+        return np.interp(speed, self.speeds_mps, self.thrust_rise_s) if self.thrust_rise_s else None
 
     def along(self, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(min, max) along-track acceleration at the airspeeds ``speed`` ``(n,)``."""
@@ -535,15 +549,23 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
 
-    def realised(k: int, full_thrust: np.ndarray | None = None) -> np.ndarray:
-        """Path-frame accelerations at step k: the lags', along the path at most ``full_thrust`` ``(n,)`` (the
-        module docstring: the along response's lead has no throttle left there), and a study's disturbance."""
+    def realised(k: int, full_thrust: np.ndarray | None = None, rise_s: np.ndarray | None = None) -> np.ndarray:
+        """Path-frame accelerations at step k: the lags', along the path at most ``full_thrust`` ``(n,)`` and
+        approaching it from the last step's no faster than the thrust rises (time constant ``rise_s``; the module
+        docstring: the along response's lead has no throttle left there), and a study's disturbance."""
         a = lags.realised()
         if full_thrust is not None:
-            a[:, 0] = np.minimum(a[:, 0], full_thrust)
+            ceiling = full_thrust
+            if rise_s is not None:
+                along = last_along[0]
+                ceiling = np.minimum(full_thrust, np.maximum(along, along + (full_thrust - along) * (
+                    -np.expm1(-dt / rise_s))))
+            a[:, 0] = np.minimum(a[:, 0], ceiling)
+            last_along[0] = a[:, 0].copy()
         return a if disturbance_mps2 is None else a + disturbance_mps2[k]
 
     k = 0
+    last_along = [np.zeros(n)]  # the realised along-track acceleration of the last step (at rest)
     a_next = realised(0)  # at rest
     try:
         for k in range(steps + 1):
@@ -578,7 +600,8 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 break
             lags.step(cmd, speed)
             # trapezoid rule for p' = a with the realised acceleration after the step, in the current path frame
-            a_next = realised(k + 1, None if limits is None else thrust_range(limits, -t_hat[:, 2])[1])
+            a_next = realised(k + 1, None if limits is None else thrust_range(limits, -t_hat[:, 2])[1],
+                              None if model.envelope is None else model.envelope.thrust_rise(speed))
             acc_next = _ned(a_next, t_hat, e_chi, e_up)
             q = q + dt * p + 0.5 * dt * dt * acc
             p = p + 0.5 * dt * (acc + acc_next)

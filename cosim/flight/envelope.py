@@ -120,12 +120,30 @@ def level_flight(model: str, root: Path | str, altitude_m: float, floor_factor: 
 
 
 @lru_cache(maxsize=256)
-def _trim_forces(model: str, root: str, altitude_m: float, speed_mps: float) -> tuple[float, float, float]:
+@lru_cache(maxsize=256)
+def _trim_point(model: str, root: str, altitude_m: float, speed_mps: float):
     ac = _aircraft(model, Path(root))
     ac.start([0.0, 0.0, -altitude_m], [speed_mps, 0.0, 0.0])
     trim = ac.trim
     ac.close()
+    return trim
+
+
+def _trim_forces(model: str, root: str, altitude_m: float, speed_mps: float) -> tuple[float, float, float]:
+    trim = _trim_point(model, root, altitude_m, speed_mps)
     return trim.drag_n, trim.mass_kg, trim.alpha_rad
+
+
+def thrust_rise_s(model: str, root: Path | str, altitude_m: float, speed_mps: float) -> float:
+    """Time constant (s) of the thrust's rise from the level-flight trim at ``speed_mps`` to full throttle
+    (:func:`cosim.flight.performance.thrust_rise_time_constant`, axial airspeed V cos alpha)."""
+    from cosim.flight.performance import thrust_rise_time_constant
+
+    root = str(Path(root).resolve())
+    alt = _bin(altitude_m)
+    trim = _trim_point(model, root, alt, round(float(speed_mps), 2))
+    return thrust_rise_time_constant(model, root, alt, round(float(speed_mps) * math.cos(trim.alpha_rad), 2),
+                                     round(float(trim.throttle), 4))
 
 
 def along_track_range(model: str, root: Path | str, altitude_m: float, speed_mps: float) -> tuple[float, float]:

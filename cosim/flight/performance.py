@@ -150,6 +150,48 @@ def _measure_envelope(model: str, root: str, altitude_m: float, airspeeds: tuple
 
 
 
+@lru_cache(maxsize=64)
+def thrust_rise_time_constant(model: str, root: str, altitude_m: float, airspeed_mps: float, throttle_from: float,
+                              dt_s: float = MEASUREMENT_DT_S) -> float:
+    """Time constant (s) of the thrust's rise when the throttle is pushed to full: in the wind tunnel of
+    :func:`full_throttle_thrust` at ``airspeed_mps`` (axial), the propeller settled at ``throttle_from``, then
+    throttle 1; the time the thrust takes to cover 1 - 1/e of its rise (the propeller spinning up against its
+    own inertia, and the throttle's own travel). The Aerosonde at 20 m/s from its level-flight trim: about
+    0.3 s."""
+    import jsbsim
+
+    from cosim.flight.aircraft import jsbsim_output
+
+    os.environ.setdefault("JSBSIM_DEBUG", "0")
+    jsbsim.FGJSBBase().debug_lvl = 0
+    with jsbsim_output():
+        fdm = jsbsim.FGFDMExec(root)
+        fdm.set_debug_level(0)
+        fdm.disable_output()
+        fdm.load_model(model)
+    fdm.set_dt(dt_s)
+    fdm["ic/h-sl-ft"] = altitude_m / FT
+    fdm["ic/vt-fps"] = 0.0
+    fdm["ic/theta-rad"] = 0.0
+    fdm.run_ic()
+    fdm.get_propulsion().init_running(-1)
+    fdm["forces/hold-down"] = 1
+    fdm["atmosphere/wind-north-fps"] = -airspeed_mps / FT
+    fdm["fcs/throttle-cmd-norm"] = float(throttle_from)
+    for _ in range(round(10.0 / dt_s)):  # settle
+        fdm.run()
+    start = fdm["propulsion/engine/thrust-lbs"] * LBF
+    fdm["fcs/throttle-cmd-norm"] = 1.0
+    series = []
+    for _ in range(round(5.0 / dt_s)):
+        fdm.run()
+        series.append(fdm["propulsion/engine/thrust-lbs"] * LBF)
+    thrust = np.asarray(series)
+    target = start + (1.0 - math.exp(-1.0)) * (thrust[-1] - start)
+    k = int(np.argmax(thrust >= target))
+    return float((k + 1) * dt_s)
+
+
 #: Throttle settings of :func:`thrust_map`. Thrust grows about like throttle^2 (the motor voltage scales
 #: with the throttle, the thrust with the square of the propeller speed): linear interpolation between
 #: steps of 0.05 is within about 0.2 % of the thrust at cruise.
