@@ -148,34 +148,14 @@ def _measure_envelope(model: str, root: str, altitude_m: float, airspeeds: tuple
     return ThrustEnvelope(model, altitude_m, airspeeds, tuple(thrust[0].tolist()), tuple(rpm[0].tolist()), rho)
 
 
-
-
 @lru_cache(maxsize=64)
 def thrust_rise_time_constant(model: str, root: str, altitude_m: float, airspeed_mps: float, throttle_from: float,
                               dt_s: float = MEASUREMENT_DT_S) -> float:
     """Time constant (s) of the thrust's rise when the throttle is pushed to full: in the wind tunnel of
     :func:`full_throttle_thrust` at ``airspeed_mps`` (axial), the propeller settled at ``throttle_from``, then
     throttle 1; the time the thrust takes to cover 1 - 1/e of its rise (the propeller spinning up against its
-    own inertia, and the throttle's own travel). The Aerosonde at 20 m/s from its level-flight trim: about
-    0.3 s."""
-    import jsbsim
-
-    from cosim.flight.aircraft import jsbsim_output
-
-    os.environ.setdefault("JSBSIM_DEBUG", "0")
-    jsbsim.FGJSBBase().debug_lvl = 0
-    with jsbsim_output():
-        fdm = jsbsim.FGFDMExec(root)
-        fdm.set_debug_level(0)
-        fdm.disable_output()
-        fdm.load_model(model)
-    fdm.set_dt(dt_s)
-    fdm["ic/h-sl-ft"] = altitude_m / FT
-    fdm["ic/vt-fps"] = 0.0
-    fdm["ic/theta-rad"] = 0.0
-    fdm.run_ic()
-    fdm.get_propulsion().init_running(-1)
-    fdm["forces/hold-down"] = 1
+    own inertia, and the throttle's own travel). The Aerosonde at 20 m/s from its level-flight trim: 0.41 s."""
+    fdm = _tunnel(model, root, altitude_m, dt_s)
     fdm["atmosphere/wind-north-fps"] = -airspeed_mps / FT
     fdm["fcs/throttle-cmd-norm"] = float(throttle_from)
     for _ in range(round(10.0 / dt_s)):  # settle
@@ -213,12 +193,9 @@ def _altitude_bin(altitude_m: float) -> float:
     return float(round(altitude_m / ENVELOPE_ALTITUDE_STEP_M) * ENVELOPE_ALTITUDE_STEP_M)
 
 
-def _wind_tunnel(model: str, root: str, altitude_m: float, airspeeds: tuple[float, ...],
-                 throttles: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Steady thrust (N) and propeller speed (rpm), each ``(len(throttles), len(airspeeds))``, and the air
-    density (kg/m^3): one throwaway instance, the airframe held fixed with its body axis level (axial
-    airflow), each throttle in turn swept over the airspeeds. A point is read once the throttle position has
-    reached its command and the propeller speed is steady (relative change < 1e-6 per 0.1 s)."""
+def _tunnel(model: str, root: str, altitude_m: float, dt_s: float):
+    """A throwaway JSBSim instance of ``model`` at ``altitude_m``, its engine running and the airframe held fixed
+    with its body axis level (``forces/hold-down``): a headwind of V then gives the axial airspeed V."""
     import jsbsim
 
     from cosim.flight.aircraft import _jsbsim_said, jsbsim_output
@@ -241,8 +218,17 @@ def _wind_tunnel(model: str, root: str, altitude_m: float, airspeeds: tuple[floa
     if not fdm.run_ic():
         raise FlightSetupError(f"JSBSim rejected the wind-tunnel test conditions of '{model}'")
     fdm.get_propulsion().init_running(-1)
-    # A wind tunnel: hold-down fixes the airframe to the Earth, a headwind of V gives the airspeed V.
     fdm["forces/hold-down"] = 1
+    return fdm
+
+
+def _wind_tunnel(model: str, root: str, altitude_m: float, airspeeds: tuple[float, ...],
+                 throttles: tuple[float, ...], dt_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Steady thrust (N) and propeller speed (rpm), each ``(len(throttles), len(airspeeds))``, and the air
+    density (kg/m^3): one throwaway instance, the airframe held fixed with its body axis level (axial
+    airflow), each throttle in turn swept over the airspeeds. A point is read once the throttle position has
+    reached its command and the propeller speed is steady (relative change < 1e-6 per 0.1 s)."""
+    fdm = _tunnel(model, root, altitude_m, dt_s)
     steps = max(1, round(0.1 / dt_s))
     thrust = np.empty((len(throttles), len(airspeeds)))
     rpm = np.empty_like(thrust)
