@@ -197,8 +197,8 @@ def _holds_with_couplings(cand: LoopDescription, couplings: tuple) -> bool:
     from cosim.stability.margin import loop_margin
 
     plain = replace(cand, hold_s=0.0, semantics="ideal", jitter_s=0.0, per_link=False)
-    per_axis = loop_margin(plain)
-    margin = coupled_margin(cand.topology, cand.alpha, cand.gamma, cand.lags, couplings, cand.lead_s, per_axis)
+    margin = coupled_margin(cand.topology, cand.alpha, cand.gamma, cand.lags, couplings, cand.lead_s,
+                            loop_margin(plain).value_s)
     return margin.value_s > float(cand.effective_max_delay_s)
 
 

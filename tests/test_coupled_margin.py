@@ -46,7 +46,7 @@ def test_without_couplings_it_is_the_per_axis_margin(spec, alpha, gamma):
     top = parse_topology(spec)
     lags = {**LAGS, "vertical": _sopdt(1.05, 0.04, 9.0, 0.9)}
     truth = _per_axis(top, alpha, gamma, lags)
-    ours = coupled_margin(top, alpha, gamma, lags, (), LEAD_S, truth)
+    ours = coupled_margin(top, alpha, gamma, lags, (), LEAD_S, truth.value_s)
     assert 0.0 < truth.value_s < math.inf
     assert ours.value_s == pytest.approx(truth.value_s, rel=1e-6)
 
@@ -62,7 +62,7 @@ def test_a_symmetric_coupling_splits_into_loops_of_scaled_gain(eps):
     couplings = (Coupling("along", "vertical", scaled), Coupling("vertical", "along", scaled))
     truth = min(_per_axis(top, alpha, gamma, {**LAGS, "along": replace(g, c=(1 + sign * eps) * g.c)}).value_s
                 for sign in (1, -1))
-    ours = coupled_margin(top, alpha, gamma, LAGS, couplings, LEAD_S, _per_axis(top, alpha, gamma, LAGS))
+    ours = coupled_margin(top, alpha, gamma, LAGS, couplings, LEAD_S, _per_axis(top, alpha, gamma, LAGS).value_s)
     assert ours.value_s == pytest.approx(truth, rel=1e-6)
 
 
@@ -73,7 +73,7 @@ def test_a_coupling_that_reverses_an_axis_is_unstable_without_delay():
     scaled = replace(g, c=1.5 * g.c)
     couplings = (Coupling("along", "vertical", scaled), Coupling("vertical", "along", scaled))
     assert _per_axis(top, 0.2, 0.3, {**LAGS, "along": replace(g, c=-0.5 * g.c)}).value_s == 0.0
-    ours = coupled_margin(top, 0.2, 0.3, LAGS, couplings, LEAD_S, _per_axis(top, 0.2, 0.3, LAGS))
+    ours = coupled_margin(top, 0.2, 0.3, LAGS, couplings, LEAD_S, _per_axis(top, 0.2, 0.3, LAGS).value_s)
     assert ours.value_s == 0.0 and "without network delay" in ours.method
 
 
@@ -89,7 +89,7 @@ def test_the_aerosondes_couplings_lower_its_margin():
     lags, couplings = aircraft_lags(response), coupling_lags(response)
     top = parse_topology("complete:3")
     per_axis = _per_axis(top, 0.2, 0.3, lags)
-    ours = coupled_margin(top, 0.2, 0.3, lags, couplings, LEAD_S, per_axis)
+    ours = coupled_margin(top, 0.2, 0.3, lags, couplings, LEAD_S, per_axis.value_s)
     assert 0.0 < ours.value_s < 0.8 * per_axis.value_s
 
 

@@ -71,5 +71,5 @@ def test_gains_that_fail_with_the_couplings_between_the_axes_are_not_designed():
     result = design(DesignProblem(loop, bandwidth_rad_s=1.5, couplings=cycle(0.1)))
     chosen = candidate(loop, result.alpha, result.gamma, result.weight)
     margin = coupled_margin(chosen.topology, chosen.alpha, chosen.gamma, LAGS, cycle(0.1), 0.1,
-                            loop_margin(replace(chosen, hold_s=0.0)))
+                            loop_margin(replace(chosen, hold_s=0.0)).value_s)
     assert margin.value_s > chosen.effective_max_delay_s

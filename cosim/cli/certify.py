@@ -341,7 +341,7 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
                         "axes": {k: v.describe() for k, v in resp.axes.items()}}}
     couplings = coupling_lags(resp)
     if couplings:
-        coupled = coupled_margin(top, alpha, gamma, loop.lags, couplings, lead_s, m)
+        coupled = coupled_margin(top, alpha, gamma, loop.lags, couplings, lead_s, m.value_s)
         out["aircraft_margin_coupled_s"] = coupled.json_value
         out["aircraft_margin_coupled"] = coupled.to_dict()
     if control_rate_hz > 0:

@@ -136,7 +136,7 @@ def zero_delay_crossing(loop: CoupledLoop, w_max: float, points: int = GRID_POIN
 
 
 def coupled_margin(topology, alpha: float, gamma: float, lags: dict, couplings: tuple, lead_s: float,
-                   per_axis: ExactMargin) -> ExactMargin:
+                   axes_margin_s: float) -> ExactMargin:
     """The exact constant-delay margin of the aircraft's loop with ``couplings`` (module docstring).
 
     Parameters
@@ -148,17 +148,18 @@ def coupled_margin(topology, alpha: float, gamma: float, lags: dict, couplings: 
     couplings : tuple of cosim.pointmass.Coupling
     lead_s : float
         The lag compensation tau_L (s).
-    per_axis : ExactMargin
-        :func:`cosim.stability.margin.loop_margin` of the same loop without the couplings (its zero-delay
-        stability is the starting point).
+    axes_margin_s : float
+        The margin of the same loop without the couplings (:func:`cosim.stability.margin.loop_margin`, s; inf:
+        none): 0 says an axis is unstable without delay, anything else that the axes alone are stable there,
+        the starting point of the zero-delay check.
     """
     label = ("shared constant delay; continuous-time law; the aircraft's identified responses and the couplings "
              "between the axes (" + ", ".join(f"{c.source}->{c.target}" for c in couplings) + ")")
     method = "crossing frequencies of the three-axis frequency-dependent pencil (cosim.stability.coupled)"
     from cosim.stability.error_system import invariant_subspaces
 
-    if per_axis.value_s == 0.0:
-        return ExactMargin(0.0, False, label, "an axis is unstable without network delay", per_axis.crossing)
+    if axes_margin_s == 0.0:
+        return ExactMargin(0.0, False, label, "an axis is unstable without network delay")
     best, where = math.inf, None
     for sub in invariant_subspaces(topology, alpha):
         block = CoupledLoop(sub.k, sub.a, gamma, lags, couplings, lead_s)

@@ -225,9 +225,7 @@ def _coupled(flown: LoopDescription, lags: dict, couplings: tuple, lead_s: float
 
     if not per_axis:
         return None
-    value = math.inf if per_axis["infinite"] else float(per_axis["value_s"])
-    axes = ExactMargin(value, bool(per_axis["lower_bound"]), per_axis["label"], per_axis["method"],
-                       per_axis.get("crossing"))
+    axes = math.inf if per_axis["infinite"] else float(per_axis["value_s"])
     return coupled_margin(flown.topology, flown.alpha, flown.gamma, lags, couplings, float(lead_s), axes).to_dict()
 
 
