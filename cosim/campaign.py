@@ -251,6 +251,10 @@ def _expand_part(part: SweepPart, source: str) -> list[tuple[str | None, dict[st
     if part.cases is not None and not cases:
         raise InputError(f"{source}.cases", [], "needs at least one case (or leave it out)")
     for k, case in enumerate(cases):
+        label = case.get("label")
+        if label is not None and not (isinstance(label, str) and label.strip()):
+            raise InputError(f"{source}.cases[{k}].label", label, "a label is a non-empty string (it names the "
+                             "case in tables); quote it, e.g. label = \"3\"")
         for key in case:
             if key in RESERVED_CASE_KEYS:
                 continue
@@ -263,7 +267,7 @@ def _expand_part(part: SweepPart, source: str) -> list[tuple[str | None, dict[st
         label = case.get("label")
         base_over = {k: v for k, v in case.items() if k not in RESERVED_CASE_KEYS}
         for values in itertools.product(*(grid[k] for k in keys)):
-            out.append((None if label is None else str(label), {**base_over, **dict(zip(keys, values, strict=True))}))
+            out.append((label, {**base_over, **dict(zip(keys, values, strict=True))}))
     return out
 
 

@@ -195,8 +195,10 @@ def parse_topology(spec: str, n: int | None = None) -> Topology:
                 edges.append((int(i), int(j)))
             size = n if n is not None else 1 + max(max(e) for e in edges)
             return from_edges(size, edges)
-    except ValueError as exc:
-        if isinstance(exc, InputError):
-            raise
+    except InputError as exc:
+        # The builders name the scenario file's fields (topology.ring.n); the CLI user typed a spelling.
+        part = exc.field.removeprefix("topology.")
+        raise InputError("topology", spec, f"{part} = {exc.value!r}: {exc.allowed}") from None
+    except ValueError:
         raise InputError("topology", spec, f"allowed spellings: {_SPELLINGS}") from None
     raise InputError("topology", spec, f"allowed spellings: {_SPELLINGS}")
