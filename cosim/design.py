@@ -41,6 +41,9 @@ ALPHAS = (0.1, 0.25, 0.5, 1.0, 1.5)
 GAMMAS = (0.3, 0.5, 0.75, 1.1, 1.6)
 #: candidates re-judged with the exact certificate
 REFINE = 4
+#: Wall time (s) the held law's three-axis margin of one candidate may take (cosim.stability.sampled); a scan
+#: cut short leaves the continuous-time law's verdict.
+COUPLED_BUDGET_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +63,9 @@ class DesignProblem:
         ``(3,)`` half-width of the acceleration box per axis (along, cross, vertical); None: no envelope.
     couplings : tuple of cosim.pointmass.Coupling
         The identified couplings between the axes (with ``loop.lags``): gains whose three-axis margin with them
-        (:mod:`cosim.stability.coupled`) is not above the delay bound are rejected -- a constant delay at the
-        bound is one signal of the class the certificate must cover.
+        (the law held as flown, :func:`cosim.stability.sampled.sampled_coupled_margin`, else the continuous-time
+        law's, :mod:`cosim.stability.coupled`) is not above the delay bound are rejected -- a constant delay at
+        the bound is one signal of the class the certificate must cover.
     """
 
     loop: LoopDescription
@@ -172,7 +176,7 @@ def design(problem: DesignProblem, weights: tuple[float, ...] | None = None) -> 
             best = (exact, inside, cand, ratio)
     if coupled_out:
         notes.append(f"rejected for the couplings between the axes (their three-axis margin is not above the delay "
-                     f"bound, cosim.stability.coupled): {'; '.join(coupled_out)}")
+                     f"bound, cosim.stability.sampled): {'; '.join(coupled_out)}")
     if best is None:
         raise InputError("design", loop.summary(), "the best-ranked gains are not certified with the exact "
                          "sampled-data certificate" + (" or fail with the couplings between the axes" if coupled_out
@@ -189,17 +193,27 @@ def design(problem: DesignProblem, weights: tuple[float, ...] | None = None) -> 
 
 
 def _holds_with_couplings(cand: LoopDescription, couplings: tuple) -> bool:
-    """Whether the candidate's three-axis margin with the ``couplings`` (continuous-time law) exceeds its effective
-    delay bound (True without couplings or lags)."""
+    """Whether the candidate's three-axis margin with the ``couplings`` exceeds its effective delay bound (True
+    without couplings or lags): the law's held at the control rate as flown
+    (:func:`cosim.stability.sampled.sampled_coupled_margin`) where it is computed, else the continuous-time
+    law's (:func:`cosim.stability.coupled.coupled_margin`)."""
     if not couplings or cand.lags is None:
         return True
     from cosim.stability.coupled import coupled_margin
     from cosim.stability.margin import loop_margin
+    from cosim.stability.sampled import sampled_coupled_margin
 
+    bound = float(cand.effective_max_delay_s)
     plain = replace(cand, hold_s=0.0, semantics="ideal", jitter_s=0.0, per_link=False)
     margin = coupled_margin(cand.topology, cand.alpha, cand.gamma, cand.lags, couplings, cand.lead_s,
                             loop_margin(plain).value_s)
-    return margin.value_s > float(cand.effective_max_delay_s)
+    if margin.value_s <= bound:
+        return False
+    # the held law's margin only needs scanning to the bound: a loss beyond it does not reject
+    held = sampled_coupled_margin(cand, couplings, bound + float(cand.hold_s), margin, budget_s=COUPLED_BUDGET_S)
+    if held is None or held.lower_bound:  # not computed, or cut short by the size or time limit
+        return True
+    return held.value_s > bound
 
 
 def _edge_notes(cand: LoopDescription, weight: float, weights: tuple[float, ...]) -> list[str]:

@@ -83,13 +83,14 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
             f"the aircraft's loop{how} loses stability at a constant delay of {margin:.3g} s, below the scenario's "
             f"delay bound {d:g} s (the ideal loop's margin: {ideal_text})"),
             figures={"aircraft_margin_s": margin, "delay_bound_s": d}))
-    coupled = (craft.get("exact_margin_coupled") or {}).get("value_s")
+    coupled, coupled_held = _coupled_margin(craft)
     if coupled is not None and coupled < d and (margin is None or coupled < margin):
+        how = "with the law held at the control rate (the loop as flown)" if coupled_held else "(continuous-time law)"
         events.append(Event("preflight", "aircraft", 0.0, "warning", (), (
-            f"with the identified couplings between its axes the aircraft's loop (continuous-time law) loses "
-            f"stability at a constant delay of {coupled:.3g} s, below the scenario's delay bound {d:g} s (the axes "
-            f"alone: {'infinite' if margin is None else format(margin, '.3g') + ' s'}; cosim.stability.coupled)"),
-            figures={"aircraft_margin_coupled_s": coupled, "delay_bound_s": d}))
+            f"with the identified couplings between its axes the aircraft's loop {how} loses stability at a "
+            f"constant delay of {coupled:.3g} s, below the scenario's delay bound {d:g} s (the axes alone: "
+            f"{'infinite' if margin is None else format(margin, '.3g') + ' s'}; cosim.stability.coupled, "
+            f"cosim.stability.sampled)"), figures={"aircraft_margin_coupled_s": coupled, "delay_bound_s": d}))
     if not craft.get("certified_by"):
         events.append(Event("preflight", "aircraft", 0.0, "warning", (),
                             "no criterion certifies the aircraft's loop (identified lags, network, the law's hold) "
@@ -105,6 +106,16 @@ def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
     if held and not held.get("lower_bound"):
         return block.get("exact_margin_sampled_s"), True
     return block.get("exact_margin_s"), False
+
+
+def _coupled_margin(craft: dict[str, Any]) -> tuple[float | None, bool]:
+    """(margin in s or None, whether it is the held law's) of the aircraft block with the couplings between the
+    axes: the held law's unless it is missing or only a lower bound, then the continuous-time law's (None where
+    neither is computed, or the margin is infinite)."""
+    held = craft.get("exact_margin_coupled_sampled")
+    if held and not held.get("lower_bound"):
+        return held.get("value_s"), True
+    return (craft.get("exact_margin_coupled") or {}).get("value_s"), False
 
 
 def short_run_events(scenario) -> list[Event]:

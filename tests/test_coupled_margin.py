@@ -110,3 +110,10 @@ def test_a_coupled_margin_below_the_delay_bound_is_warned_about_before_the_fligh
     assert "0.33 s" in warning.message and "0.9 s" in warning.message and warning.severity == "warning"
     craft["exact_margin_coupled"]["value_s"] = 0.8
     assert not [e for e in preflight_events(sc, cert) if "couplings" in e.message]
+    # the held law's margin with the couplings is the loop as flown: it is the one warned about when it is known,
+    # and a scan cut short (a lower bound) falls back on the continuous-time law's
+    craft["exact_margin_coupled_sampled"] = {"value_s": 0.24, "infinite": False, "lower_bound": False}
+    (warning,) = [e for e in preflight_events(sc, cert) if "couplings" in e.message]
+    assert "0.24 s" in warning.message and "held at the control rate" in warning.message
+    craft["exact_margin_coupled_sampled"]["lower_bound"] = True
+    assert not [e for e in preflight_events(sc, cert) if "couplings" in e.message]

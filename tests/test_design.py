@@ -49,7 +49,7 @@ def test_gains_that_fail_with_the_couplings_between_the_axes_are_not_designed():
     """With the aircraft's lags, a coupling cycle that reverses an axis (gain 1 - 1.5 on one mode of the along /
     vertical pair: tests/test_coupled_margin.py) leaves no gains stable even without delay: the design refuses
     and says why; without the coupling the same problem is designed, and its gains' three-axis margin with a
-    mild coupling cycle is above the delay bound."""
+    mild coupling cycle is above the delay bound, for the continuous-time law and held at 20 Hz as flown."""
     from dataclasses import replace
 
     from test_coupled_margin import LAGS
@@ -57,6 +57,7 @@ def test_gains_that_fail_with_the_couplings_between_the_axes_are_not_designed():
     from cosim.network.topology import parse_topology
     from cosim.pointmass import Coupling
     from cosim.stability.coupled import coupled_margin
+    from cosim.stability.sampled import sampled_coupled_margin
 
     top = parse_topology("complete:3")
     loop = LoopDescription(top, 1.0, 1.0, network_delay_s=0.3, delay_rate=0.3, hold_s=0.05, lags=LAGS, lead_s=0.1)
@@ -73,3 +74,6 @@ def test_gains_that_fail_with_the_couplings_between_the_axes_are_not_designed():
     margin = coupled_margin(chosen.topology, chosen.alpha, chosen.gamma, LAGS, cycle(0.1), 0.1,
                             loop_margin(replace(chosen, hold_s=0.0)).value_s)
     assert margin.value_s > chosen.effective_max_delay_s
+    # the loop as flown, held at 20 Hz: stable at every constant delay up to a period beyond the bound
+    bound = chosen.effective_max_delay_s
+    assert sampled_coupled_margin(chosen, cycle(0.1), bound + chosen.hold_s).value_s > bound

@@ -107,7 +107,10 @@ def _print_certificate(res: dict[str, Any], title: str) -> None:
                   f"{describe_margin(craft.get('exact_margin'))}"
                   + (f"; with the law held at the control rate {describe_margin(held)}" if held else "")
                   + (f"; with the couplings between the axes (continuous-time law) "
-                     f"{describe_margin(craft['exact_margin_coupled'])}" if craft.get("exact_margin_coupled") else ""),
+                     f"{describe_margin(craft['exact_margin_coupled'])}" if craft.get("exact_margin_coupled") else "")
+                  + (f"; with the couplings and the law held at the control rate (as flown) "
+                     f"{describe_margin(craft['exact_margin_coupled_sampled'])}"
+                     if craft.get("exact_margin_coupled_sampled") else ""),
                   highlight=False, markup=False)
     from cosim.stability.region import region_rows
 
@@ -299,6 +302,9 @@ def margin(
         if res.get("aircraft_margin_coupled"):
             con.print(f"  with the couplings between the axes (continuous-time law): "
                       f"{describe_margin(res['aircraft_margin_coupled'])}", highlight=False, markup=False)
+        if res.get("aircraft_margin_coupled_sampled"):
+            con.print(f"  with the couplings and the law held at {control_rate:g} Hz (as flown): "
+                      f"{describe_margin(res['aircraft_margin_coupled_sampled'])}", highlight=False, markup=False)
     if res["crossing"]:
         con.print(f"  first crossing at omega = {res['crossing']['omega_rad_s']:.6g} rad/s", highlight=False)
     if res.get("rightmost_roots_skipped"):
@@ -320,14 +326,15 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
     ``control_rate_hz`` > 0 also ``aircraft_margin_sampled_s``, that of the law sampled and held at that rate
     with an ideal network (:mod:`cosim.stability.sampled`); where the identification kept couplings between the
     axes, ``aircraft_margin_coupled_s``, the continuous-time law's margin with them
-    (:mod:`cosim.stability.coupled`)."""
+    (:mod:`cosim.stability.coupled`), and with a control rate ``aircraft_margin_coupled_sampled_s``, that of the
+    law held at that rate with them (:func:`cosim.stability.sampled.sampled_coupled_margin`)."""
     from cosim.flight.identify import identify
     from cosim.limits import RATE_MAX_HZ, check_range
     from cosim.pointmass import aircraft_lags, coupling_lags
     from cosim.stability import LoopDescription, loop_margin
     from cosim.stability.coupled import coupled_margin
     from cosim.stability.criteria import DEFAULT_BUDGET_S
-    from cosim.stability.sampled import sampled_margin
+    from cosim.stability.sampled import sampled_coupled_margin, sampled_margin
 
     check_range("--lead", lead_s, 0.0, 1.0, "s")
     check_range("--control-rate", control_rate_hz, 0.0, RATE_MAX_HZ, "Hz (0: the continuous-time law only)")
@@ -345,7 +352,12 @@ def aircraft_margin(top, alpha: float, gamma: float, aircraft: str, speed_mps: f
         out["aircraft_margin_coupled_s"] = coupled.json_value
         out["aircraft_margin_coupled"] = coupled.to_dict()
     if control_rate_hz > 0:
-        held = sampled_margin(replace(loop, hold_s=1.0 / control_rate_hz), continuous=m, budget_s=DEFAULT_BUDGET_S)
+        held_loop = replace(loop, hold_s=1.0 / control_rate_hz)
+        held = sampled_margin(held_loop, continuous=m, budget_s=DEFAULT_BUDGET_S)
         out["aircraft_margin_sampled_s"] = held.json_value
         out["aircraft_margin_sampled"] = held.to_dict()
+        if couplings:
+            both = sampled_coupled_margin(held_loop, couplings, continuous=coupled, budget_s=DEFAULT_BUDGET_S)
+            out["aircraft_margin_coupled_sampled_s"] = both.json_value
+            out["aircraft_margin_coupled_sampled"] = both.to_dict()
     return out

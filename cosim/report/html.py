@@ -312,6 +312,9 @@ def certificate_view(cert: dict[str, Any] | None) -> dict[str, Any] | None:
         if craft.get("exact_margin_coupled"):
             other.append(["aircraft's loop: exact margin with the couplings between the axes (continuous-time law)",
                           describe_margin(craft["exact_margin_coupled"])])
+        if craft.get("exact_margin_coupled_sampled"):
+            other.append(["aircraft's loop as flown: exact margin with the couplings and the law held at the "
+                          "control rate", describe_margin(craft["exact_margin_coupled_sampled"])])
         other.append(["aircraft's loop certified by", ", ".join(craft.get("certified_by") or []) or "no criterion"])
     other += [list(describe_graph(g)) for g in cert.get("graphs") or []]
     if cert.get("graphs_note"):

@@ -180,7 +180,9 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
     inside (:func:`cosim.stability.region.scenario_region`; ``not_applicable`` without an envelope). With the
     identified couplings between the axes (``couplings``, :func:`cosim.pointmass.coupling_lags`) the aircraft
     block also has ``exact_margin_coupled``, the continuous-time law's margin with them
-    (:mod:`cosim.stability.coupled`), and the certificate ``aircraft_margin_coupled_s``.
+    (:mod:`cosim.stability.coupled`), and ``exact_margin_coupled_sampled``, that of the law held at the control
+    rate with them (:func:`cosim.stability.sampled.sampled_coupled_margin`: the loop as flown); the certificate
+    ``aircraft_margin_coupled_s`` and ``aircraft_margin_coupled_sampled_s``.
 
     The budget, criteria and search come from the scenario's ``[certificate]`` section unless given.
     """
@@ -207,9 +209,12 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
         out["aircraft_margin_s"] = craft["exact_margin_s"]
         out["aircraft_margin_sampled_s"] = craft["exact_margin_sampled_s"]
         if couplings:
-            coupled = _coupled(flown, lags, couplings, scenario.flight.lag_compensation_s, craft["exact_margin"])
+            craft_loop = loop_from_scenario(scenario, "flown", lags=lags)
+            coupled, held = _coupled(craft_loop, couplings, craft["exact_margin"], options.budget_s)
             out["aircraft"]["exact_margin_coupled"] = coupled
+            out["aircraft"]["exact_margin_coupled_sampled"] = held
             out["aircraft_margin_coupled_s"] = None if coupled is None else coupled["value_s"]
+            out["aircraft_margin_coupled_sampled_s"] = None if held is None else held["value_s"]
     if any(f.kind in GRAPH_FAULTS for f in scenario.faults):
         out["graphs"] = graphs_in_force(scenario, flown, chosen, options)
         out["graphs_note"] = GRAPHS_NOTE
@@ -217,16 +222,23 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
     return out
 
 
-def _coupled(flown: LoopDescription, lags: dict, couplings: tuple, lead_s: float,
-             per_axis: dict[str, Any] | None) -> dict[str, Any] | None:
-    """:func:`cosim.stability.coupled.coupled_margin` of the flown loop's graph and gains as a dict; None where the
-    per-axis margin is not computed."""
+def _coupled(craft: LoopDescription, couplings: tuple, per_axis: dict[str, Any] | None, budget_s: float
+             ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """The margins of the aircraft's loop ``craft`` with the ``couplings`` between its axes, as dicts: the
+    continuous-time law's (:func:`cosim.stability.coupled.coupled_margin`) and the law's held at the control
+    rate, as flown (:func:`cosim.stability.sampled.sampled_coupled_margin`; None where it is not computed).
+    Both None where the per-axis margin is not computed."""
     from cosim.stability.coupled import coupled_margin
+    from cosim.stability.sampled import sampled_coupled_margin
 
     if not per_axis:
-        return None
+        return None, None
     axes = math.inf if per_axis["infinite"] else float(per_axis["value_s"])
-    return coupled_margin(flown.topology, flown.alpha, flown.gamma, lags, couplings, float(lead_s), axes).to_dict()
+    continuous = coupled_margin(craft.topology, craft.alpha, craft.gamma, craft.lags, couplings, float(craft.lead_s),
+                                axes)
+    held = sampled_coupled_margin(craft, couplings, max(1.0, 2.0 * (craft.effective_max_delay_s or 0.0)), continuous,
+                                  budget_s)
+    return continuous.to_dict(), None if held is None else held.to_dict()
 
 
 #: fault kinds that change the graph the law runs on

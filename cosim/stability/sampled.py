@@ -24,6 +24,13 @@ radius of one period's map. Per path axis and invariant block of the graph (agen
 * the state of the lifted map stacks z_k, the neighbour terms of the last ticks and u_{k-1} ... u_{k-U}; it is
   stable iff every eigenvalue lies inside the unit circle.
 
+With the identified couplings between the axes (:func:`sampled_coupled_margin`) the three path axes are one
+local model: z = (q, p, the lag states of each response and each coupling), every response and coupling a
+path from one axis's held command with its own dead time (theta_p = l_p T + theta_f,p: the sum above runs over
+the paths), the commands u_k in R^3 per agent. On complete:3 with alpha 0.2, gamma 0.3 and the Aerosonde's
+responses at 20 Hz this is 0.239 s, where the axes alone give 0.376 s and the continuous-time law with the
+couplings 0.329 s (:mod:`cosim.stability.coupled`).
+
 The margin is the smallest d at which the spectral radius reaches 1: scanned in steps of T / 2 from 0, then
 bisected (``ideal``; the radius is continuous in d); for packets d enters only through ceil(d / T), so the
 margin is (m* - 1) T for the first unstable m*. The scan stops at :data:`DEFAULT_SCAN_S` (or the length asked
@@ -36,6 +43,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -65,21 +73,76 @@ def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
     scan may take (s, shared equally by the axes; None: no limit); an axis whose share runs out has the lower
     bound "at least" the largest delay found stable (a fast law makes the lifted map large: the paper's loop at
     120 Hz took over 10 minutes per axis)."""
+    if not _computed(loop):
+        return None
+    models = {axis: axis_model(loop, axis) for axis in loop.axes}
+    caps = {axis: _cap(continuous, axis, float(loop.hold_s), max_scan_s) for axis in loop.axes}
+    per_axis, bounded_axes, timed_out = _scan_axes(loop, models, caps, budget_s)
+    axis = min(per_axis, key=per_axis.get)
+    return ExactMargin(per_axis[axis], axis in bounded_axes, _label(loop), _method(timed_out, budget_s),
+                       {"axis": axis, "lower_bound_axes": bounded_axes}, per_axis if loop.lags is not None else None)
+
+
+def sampled_coupled_margin(loop: LoopDescription, couplings: tuple, max_scan_s: float = DEFAULT_SCAN_S,
+                           continuous: ExactMargin | None = None, budget_s: float | None = None
+                           ) -> ExactMargin | None:
+    """The exact constant-delay margin of the aircraft's loop held ``loop.hold_s``, with the identified
+    ``couplings`` between its axes (:class:`cosim.pointmass.Coupling`): the loop as it is flown.
+
+    The three path axes are one lifted map (:func:`coupled_model`): each response and each coupling is a path
+    from one axis's held command, through its own lag and dead time, to one axis's acceleration. None where
+    :func:`sampled_margin` is not computed, or the loop has no identified lags. ``continuous``: the
+    continuous-time law's margin with the same couplings (:func:`cosim.stability.coupled.coupled_margin`); the
+    scan stops one period beyond it. ``budget_s``: the wall time the scan may take (s)."""
+    if not _computed(loop) or loop.lags is None:
+        return None
+    period = float(loop.hold_s)
+    cap = max_scan_s if continuous is None or not math.isfinite(continuous.value_s) else min(
+        max_scan_s, continuous.value_s + period)
+    per_axis, bounded, timed_out = _scan_axes(loop, {"coupled": coupled_model(loop, couplings)}, {"coupled": cap},
+                                              budget_s)
+    label = (_label(loop) + "; the aircraft's identified responses and the couplings between the axes ("
+             + ", ".join(f"{c.source}->{c.target}" for c in couplings) + ")")
+    return ExactMargin(per_axis["coupled"], bool(bounded), label, _method(timed_out, budget_s),
+                       {"axis": "coupled", "lower_bound_axes": bounded})
+
+
+def _computed(loop: LoopDescription) -> bool:
+    """Whether the sampled margin of ``loop`` is computed (module docstring)."""
     period = float(loop.hold_s)
     if period <= 0 or loop.per_link or loop.law == "velocity_predict":
-        return None
-    packets = loop.semantics == "packet"
-    if packets and not math.isclose(float(loop.broadcast_period_s), period, rel_tol=1e-9):
-        return None
+        return False
+    return loop.semantics != "packet" or math.isclose(float(loop.broadcast_period_s), period, rel_tol=1e-9)
+
+
+def _label(loop: LoopDescription) -> str:
+    how = ("packets every control period, none lost: the latest broadcast that has arrived"
+           if loop.semantics == "packet" else "ideal network: the neighbours' state at exactly t - d")
+    return f"shared constant delay, the law sampled and held {float(loop.hold_s):g} s ({how})"
+
+
+def _method(timed_out: list[str], budget_s: float | None) -> str:
+    method = "spectral radius of the lifted discrete-time loop (cosim.stability.sampled)"
+    if timed_out:
+        method += f"; the scan of {', '.join(timed_out)} stopped at the time budget ({budget_s:g} s)"
+    return method
+
+
+def _scan_axes(loop: LoopDescription, models: dict, caps: dict[str, float], budget_s: float | None
+               ) -> tuple[dict[str, float], list[str], list[str]]:
+    """Scan each local model's lifted map over the graph's invariant blocks: (margin per model, the models with
+    a lower bound only, the models the time budget stopped)."""
     from cosim.stability.error_system import invariant_subspaces
 
+    period = float(loop.hold_s)
+    packets = loop.semantics == "packet"
     subs = invariant_subspaces(loop.topology, loop.alpha)
     per_axis: dict[str, float] = {}
     bounded_axes: list[str] = []
     timed_out: list[str] = []
-    share = None if budget_s is None else float(budget_s) / len(loop.axes)
-    for axis in loop.axes:
-        blocks = [_BlockMap(loop, axis, sub.k, sub.a, period) for sub in subs]
+    share = None if budget_s is None else float(budget_s) / len(models)
+    for axis, model in models.items():
+        blocks = [_BlockMap(model, sub.k, sub.a, period) for sub in subs]
         deadline = math.inf if share is None else time.perf_counter() + share
 
         def radius(d: float, blocks=blocks, deadline=deadline) -> float:
@@ -89,22 +152,72 @@ def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
                 raise _OutOfTime
             return max(b.spectral_radius(d, packets) for b in blocks)
 
-        value, bounded, out_of_time = _first_loss(radius, period, packets,
-                                                  _cap(continuous, axis, period, max_scan_s))
+        value, bounded, out_of_time = _first_loss(radius, period, packets, caps[axis])
         per_axis[axis] = value
         if not bounded:
             bounded_axes.append(axis)
         if out_of_time:
             timed_out.append(axis)
-    axis = min(per_axis, key=per_axis.get)
-    how = ("packets every control period, none lost: the latest broadcast that has arrived" if packets else
-           "ideal network: the neighbours' state at exactly t - d")
-    method = "spectral radius of the lifted discrete-time loop (cosim.stability.sampled)"
-    if timed_out:
-        method += f"; the scan of {', '.join(timed_out)} stopped at the time budget ({budget_s:g} s)"
-    return ExactMargin(per_axis[axis], axis in bounded_axes,
-                       f"shared constant delay, the law sampled and held {period:g} s ({how})", method,
-                       {"axis": axis, "lower_bound_axes": bounded_axes}, per_axis if loop.lags is not None else None)
+    return per_axis, bounded_axes, timed_out
+
+
+@dataclass(frozen=True)
+class Path:
+    """One path from a held command to the agent's state: command ``source`` (an index into the local model's
+    commands) enters through the column ``b`` ``(c,)`` after ``dead_time_s``."""
+
+    source: int
+    b: np.ndarray
+    dead_time_s: float
+
+
+@dataclass(frozen=True)
+class LocalModel:
+    """One agent's loop for the lifted map: z' = F z + sum over paths of b u_source(t - theta), commands
+    u = -k f_own z + a f_nb z_delayed (one row of ``f_own``, ``f_nb`` ``(m, c)`` per command)."""
+
+    f: np.ndarray
+    paths: tuple[Path, ...]
+    f_own: np.ndarray
+    f_nb: np.ndarray
+
+
+def axis_model(loop: LoopDescription, axis: str) -> LocalModel:
+    """One path axis alone (:meth:`cosim.stability.loop.LoopDescription.local_model`)."""
+    f, b, f_own, f_nb, theta = loop.local_model(axis)
+    return LocalModel(f, (Path(0, b, theta),), f_own[None, :], f_nb[None, :])
+
+
+def coupled_model(loop: LoopDescription, couplings: tuple) -> LocalModel:
+    """The three path axes of the aircraft's loop with the couplings between them.
+
+    State z = (q (3), p (3), the lag states of each axis's response, then of each coupling); the acceleration of
+    axis i is the sum of the outputs of its response and of the couplings that target it, and the own state the
+    law feeds back is q_i + (gamma + tau_L) p_i + gamma tau_L a_i, as for one axis."""
+    from cosim.stability.coupled import AXES
+
+    lags = [(AXES.index(axis), AXES.index(axis), loop.lags[axis]) for axis in AXES]
+    lags += [(AXES.index(c.source), AXES.index(c.target), c.lag) for c in couplings]
+    size = 6 + sum(lag.order for _, _, lag in lags)
+    f = np.zeros((size, size))
+    f[:3, 3:6] = np.eye(3)
+    g, lead = float(loop.gamma), float(loop.lead_s)
+    f_nb = np.zeros((3, size))
+    f_nb[:, :3], f_nb[:, 3:6] = np.eye(3), g * np.eye(3)
+    f_own = f_nb.copy()
+    f_own[:, 3:6] = (g + lead) * np.eye(3)
+    paths = []
+    at = 6
+    for source, target, lag in lags:
+        block = slice(at, at + lag.order)
+        f[block, block] = lag.a
+        f[3 + target, block] += lag.c
+        f_own[target, block] += g * lead * lag.c
+        b = np.zeros(size)
+        b[block] = lag.b
+        paths.append(Path(source, b, lag.dead_time_s))
+        at += lag.order
+    return LocalModel(f, tuple(paths), f_own, f_nb)
 
 
 def _cap(continuous: ExactMargin | None, axis: str, period: float, max_scan_s: float) -> float:
@@ -164,36 +277,43 @@ def _scan(radius, period: float, packets: bool, max_scan_s: float) -> tuple[floa
 
 
 class _BlockMap:
-    """One axis and invariant block of the sampled loop: its exact discretisation, and the lifted map at d."""
+    """One local model and invariant block of the sampled loop: its exact discretisation, and the lifted map at
+    d. Each path keeps its own dead time theta = l T + theta_f (module docstring)."""
 
-    def __init__(self, loop: LoopDescription, axis: str, kmat: np.ndarray, adj: np.ndarray, period: float):
-        f, b, f_own, f_nb, theta = loop.local_model(axis)
+    def __init__(self, model: LocalModel, kmat: np.ndarray, adj: np.ndarray, period: float):
         nb = adj.shape[0]
-        self.nb, self.nx, self.period = nb, f.shape[0] * nb, period
-        self.a = np.kron(f, np.eye(nb))
-        self.b = np.kron(b[:, None], np.eye(nb))
-        self.k_own = np.kron(f_own[None, :], -kmat)
-        self.k_nb = np.kron(f_nb[None, :], adj)
-        self.lag_steps = math.floor(theta / period + 1e-12)
-        self.theta_f = max(theta - self.lag_steps * period, 0.0)
+        commands = model.f_own.shape[0]
+        self.nb, self.nu, self.nx, self.period = nb, commands * nb, model.f.shape[0] * nb, period
+        self.a = np.kron(model.f, np.eye(nb))
+        self.k_own = np.kron(model.f_own, -kmat)
+        self.k_nb = np.kron(model.f_nb, adj)
+        self.paths = []  # (input matrix (nx, nu), l, theta_f)
+        for path in model.paths:
+            select = np.zeros(commands)
+            select[path.source] = 1.0
+            steps = math.floor(path.dead_time_s / period + 1e-12)
+            self.paths.append((np.kron(np.outer(path.b, select), np.eye(nb)), steps,
+                               max(path.dead_time_s - steps * period, 0.0)))
+        self.lag_steps = max(steps for _, steps, _ in self.paths)
         self.phi_t = self._phi(period)
-        self.h_late, self.h_early = self._split_input(period)
+        self.h = [self._split_input(path, period) for path in self.paths]
 
     def _phi(self, s: float) -> np.ndarray:
         return scipy.linalg.expm(self.a * s)
 
-    def _gamma(self, s: float) -> np.ndarray:
+    def _gamma(self, b: np.ndarray, s: float) -> np.ndarray:
         """int_0^s e^{F r} dr B (:func:`cosim.flight.lti_fit.held_input_map`)."""
         from cosim.flight.lti_fit import held_input_map
 
-        return held_input_map(self.a, self.b, s)[1]
+        return held_input_map(self.a, b, s)[1]
 
-    def _split_input(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Over [0, s) from a tick, the plant sees the command of l + 1 ticks ago until theta_f, then that of
+    def _split_input(self, path: tuple, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Over [0, s) from a tick, the path sees the command of l + 1 ticks ago until theta_f, then that of
         l ticks ago: the matrices (of u_{-l}, of u_{-l-1}) of the state s after the tick."""
-        tf = min(self.theta_f, s)
-        early = self._phi(s - tf) @ self._gamma(tf)
-        late = self._gamma(s - tf)
+        b, _, theta_f = path
+        tf = min(theta_f, s)
+        early = self._phi(s - tf) @ self._gamma(b, tf)
+        late = self._gamma(b, s - tf)
         return late, early
 
     def _layout(self, d: float, packets: bool) -> tuple[int, float, int]:
@@ -211,7 +331,7 @@ class _BlockMap:
     def size(self, d: float, packets: bool) -> int:
         """Rows of the lifted map at ``d``."""
         back, _, u = self._layout(d, packets)
-        return self.nx + (back + u) * self.nb
+        return self.nx + (back + u) * self.nu
 
     def spectral_radius(self, d: float, packets: bool) -> float:
         """Largest |eigenvalue| of the lifted map at the constant delay ``d`` (s)."""
@@ -222,10 +342,10 @@ class _BlockMap:
         """The one-period map of [z_k, v_{k-1}, ..., v_{k-back}, u_{k-1}, ..., u_{k-U}].
 
         v_j = K_nb Phi(sigma) z_j is the neighbour term the state of tick j contributes (what the network will
-        deliver ``back`` ticks later): kept instead of z_j, it makes the map nb instead of (2 + r) nb wide per
+        deliver ``back`` ticks later): kept instead of z_j, it makes the map nu instead of (2 + r) nb wide per
         period of delay, and its eigenvalues ~20 times cheaper.
         """
-        l, nx, nu = self.lag_steps, self.nx, self.nb
+        nx, nu = self.nx, self.nu
         back, sigma, U = self._layout(d, packets)
         size = nx + (back + U) * nu
         z = slice(0, nx)
@@ -245,17 +365,19 @@ class _BlockMap:
         else:
             u_now[:, vcol(back)] += np.eye(nu)
         if sigma > 0:  # what the held commands did over [0, sigma) after tick k - back
-            late, early = self._split_input(sigma)
-            u_now[:, ucol(back + l)] += self.k_nb @ late
-            u_now[:, ucol(back + l + 1)] += self.k_nb @ early
+            for path in self.paths:
+                late, early = self._split_input(path, sigma)
+                u_now[:, ucol(back + path[1])] += self.k_nb @ late
+                u_now[:, ucol(back + path[1] + 1)] += self.k_nb @ early
         big = np.zeros((size, size))
-        # z_{k+1} = Phi z_k + h_late u_{k-l} + h_early u_{k-l-1}
+        # z_{k+1} = Phi z_k + sum over paths of h_late u_{k-l} + h_early u_{k-l-1}
         big[z, z] = self.phi_t
-        if l == 0:
-            big[z] += self.h_late @ u_now
-        else:
-            big[z, ucol(l)] += self.h_late
-        big[z, ucol(l + 1)] += self.h_early
+        for (_, l, _), (h_late, h_early) in zip(self.paths, self.h, strict=True):
+            if l == 0:
+                big[z] += h_late @ u_now
+            else:
+                big[z, ucol(l)] += h_late
+            big[z, ucol(l + 1)] += h_early
         if back:
             big[vcol(1), z] = v_now
             for i in range(2, back + 1):
