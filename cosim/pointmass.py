@@ -549,23 +549,24 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
 
+    last_along = np.zeros(n)  # the realised along-track acceleration of the last step (at rest)
+
     def realised(k: int, full_thrust: np.ndarray | None = None, rise_s: np.ndarray | None = None) -> np.ndarray:
         """Path-frame accelerations at step k: the lags', along the path at most ``full_thrust`` ``(n,)`` and
         approaching it from the last step's no faster than the thrust rises (time constant ``rise_s``; the module
         docstring: the along response's lead has no throttle left there), and a study's disturbance."""
+        nonlocal last_along
         a = lags.realised()
         if full_thrust is not None:
             ceiling = full_thrust
             if rise_s is not None:
-                along = last_along[0]
-                ceiling = np.minimum(full_thrust, np.maximum(along, along + (full_thrust - along) * (
+                ceiling = np.minimum(full_thrust, np.maximum(last_along, last_along + (full_thrust - last_along) * (
                     -np.expm1(-dt / rise_s))))
             a[:, 0] = np.minimum(a[:, 0], ceiling)
-            last_along[0] = a[:, 0].copy()
+            last_along = a[:, 0].copy()
         return a if disturbance_mps2 is None else a + disturbance_mps2[k]
 
     k = 0
-    last_along = [np.zeros(n)]  # the realised along-track acceleration of the last step (at rest)
     a_next = realised(0)  # at rest
     try:
         for k in range(steps + 1):
