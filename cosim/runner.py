@@ -92,9 +92,11 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
             f"{'infinite' if margin is None else format(margin, '.3g') + ' s'}; cosim.stability.coupled, "
             f"cosim.stability.sampled)"), figures={"aircraft_margin_coupled_s": coupled, "delay_bound_s": d}))
     if not craft.get("certified_by"):
+        why = (f" ({craft['refuted_by_couplings']}; the axes alone: certified by "
+               f"{', '.join(craft.get('certified_by_axes_alone') or [])})" if craft.get("refuted_by_couplings") else "")
         events.append(Event("preflight", "aircraft", 0.0, "warning", (),
                             "no criterion certifies the aircraft's loop (identified lags, network, the law's hold) "
-                            f"at d = {d:g} s: see the certificate's aircraft block"))
+                            f"at d = {d:g} s{why}: see the certificate's aircraft block"))
     return events
 
 

@@ -117,3 +117,43 @@ def test_a_coupled_margin_below_the_delay_bound_is_warned_about_before_the_fligh
     assert "0.24 s" in warning.message and "held at the control rate" in warning.message
     craft["exact_margin_coupled_sampled"]["lower_bound"] = True
     assert not [e for e in preflight_events(sc, cert) if "couplings" in e.message]
+
+
+def test_a_certificate_of_the_axes_alone_that_the_couplings_refute_is_withdrawn():
+    """lowgain_k3's loop with alpha = gamma = 1 at a constant 0.1 s, first-order lags: Jensen certifies the axes
+    alone. A strong coupling cycle between along track and vertical puts the held law's three-axis margin below
+    0.1 s, so a constant delay inside the bound destabilises the loop as flown -- which the point masses carrying
+    the couplings confirm by flying it (their differential error grows from 1 cm, and decays without the
+    couplings) -- and the certificate must
+    not stand: ``certified_by`` is empty, the per-axis verdict is kept as ``certified_by_axes_alone`` with the
+    reason, and the run warns before it flies."""
+    from pathlib import Path
+
+    from test_sampled import LAGS as FIRST_ORDER
+    from test_sampled import _differential_growth, _fopdt
+
+    from cosim.runner import preflight_events
+    from cosim.scenario import load_scenario
+    from cosim.stability.report import certify_scenario
+
+    root = Path(__file__).resolve().parent.parent
+    cycle = (Coupling("along", "vertical", _fopdt(0.3, 0.02, 0.3)),
+             Coupling("vertical", "along", _fopdt(-3.0, 0.06, 0.15)))
+    over = {"control": {"alpha": 1.0, "gamma": 1.0}, "delay": {"kind": "constant", "max_delay_s": 0.1}}
+    sc = load_scenario(root / "scenarios" / "lowgain_k3.toml", over)
+    alone = certify_scenario(sc, lags=FIRST_ORDER, budget_s=20)["aircraft"]
+    assert alone["certified_by"]
+    cert = certify_scenario(sc, lags=FIRST_ORDER, couplings=cycle, budget_s=20)
+    craft = cert["aircraft"]
+    held = craft["exact_margin_coupled_sampled"]
+    assert not held["lower_bound"] and held["value_s"] < 0.1
+    assert craft["certified_by"] == [] and craft["certified_by_axes_alone"] == alone["certified_by"]
+    assert "0.1 s" in craft["refuted_by_couplings"]
+    (warning,) = [e for e in preflight_events(sc, cert) if "no criterion certifies" in e.message]
+    assert "couplings" in warning.message
+    explicit = {**over, "duration_s": 40.0, "initial": {
+        "kind": "explicit", "positions_m": [[0.01, 0.0, 0.01], [-0.01, 0.0, -0.01], [0.0, 0.0, 0.0]],
+        "velocities_mps": [[20.0, 0.0, 0.0]] * 3}}
+    flown = load_scenario(root / "scenarios" / "lowgain_k3.toml", explicit)
+    assert _differential_growth(flown, FIRST_ORDER, (), axes=(0, 2)) < 0 < _differential_growth(
+        flown, FIRST_ORDER, cycle, axes=(0, 2))

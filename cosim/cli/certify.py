@@ -112,6 +112,9 @@ def _print_certificate(res: dict[str, Any], title: str) -> None:
                      f"{describe_margin(craft['exact_margin_coupled_sampled'])}"
                      if craft.get("exact_margin_coupled_sampled") else ""),
                   highlight=False, markup=False)
+        if craft.get("refuted_by_couplings"):
+            con.print(f"  withdrawn: the axes alone are certified by {', '.join(craft['certified_by_axes_alone'])}; "
+                      f"{craft['refuted_by_couplings']}", highlight=False, markup=False)
     from cosim.stability.region import region_rows
 
     for label, line in region_rows(res.get("region") or {}):

@@ -204,22 +204,59 @@ def certify_scenario(scenario, budget_s: float | None = None, max_delay: bool | 
         ref = _cached(loop_from_scenario(scenario, "reference"), chosen, options).to_dict()
         out["reference"] = {k: ref[k] for k in keys}
     if lags is not None:
-        craft = _cached(loop_from_scenario(scenario, "flown", lags=lags), chosen, options).to_dict()
-        out["aircraft"] = {k: craft[k] for k in keys}
-        out["aircraft_margin_s"] = craft["exact_margin_s"]
-        out["aircraft_margin_sampled_s"] = craft["exact_margin_sampled_s"]
-        if couplings:
-            craft_loop = loop_from_scenario(scenario, "flown", lags=lags)
-            coupled, held = _coupled(craft_loop, couplings, craft["exact_margin"], options.budget_s)
-            out["aircraft"]["exact_margin_coupled"] = coupled
-            out["aircraft"]["exact_margin_coupled_sampled"] = held
-            out["aircraft_margin_coupled_s"] = None if coupled is None else coupled["value_s"]
-            out["aircraft_margin_coupled_sampled_s"] = None if held is None else held["value_s"]
+        out.update(_aircraft(loop_from_scenario(scenario, "flown", lags=lags), couplings, chosen, options, keys))
     if any(f.kind in GRAPH_FAULTS for f in scenario.faults):
         out["graphs"] = graphs_in_force(scenario, flown, chosen, options)
         out["graphs_note"] = GRAPHS_NOTE
     out["region"] = _region(scenario, envelope, options.budget_s, lags)
+    refuted = (out.get("aircraft") or {}).get("refuted_by_couplings")
+    if refuted and out["region"].get("status") not in (None, "not_applicable", "error"):
+        # the region holds the per-axis loop's Jensen certificate: with the couplings that loop is not the one flown
+        out["region"] = {"status": "not_applicable", "reason": refuted, "reference": out["region"].get("reference")}
     return out
+
+
+def _aircraft(craft_loop: LoopDescription, couplings: tuple, chosen, options: Options, keys: tuple[str, ...]
+              ) -> dict[str, Any]:
+    """The aircraft's block of :func:`certify_scenario` and its top-level margins. With couplings, a certificate
+    of the axes alone that a constant delay inside its bound refutes (the three-axis loop's exact margin is
+    below it) is withdrawn: ``certified_by`` is emptied, the criteria that certified the axes alone are kept
+    under ``certified_by_axes_alone`` and ``refuted_by_couplings`` says why."""
+    craft = _cached(craft_loop, chosen, options).to_dict()
+    block = {k: craft[k] for k in keys}
+    out: dict[str, Any] = {"aircraft": block, "aircraft_margin_s": craft["exact_margin_s"],
+                           "aircraft_margin_sampled_s": craft["exact_margin_sampled_s"]}
+    if not couplings:
+        return out
+    coupled, held = _coupled(craft_loop, couplings, craft["exact_margin"], options.budget_s)
+    block["exact_margin_coupled"], block["exact_margin_coupled_sampled"] = coupled, held
+    out["aircraft_margin_coupled_s"] = None if coupled is None else coupled["value_s"]
+    out["aircraft_margin_coupled_sampled_s"] = None if held is None else held["value_s"]
+    reason = _refutation(craft_loop, coupled, held)
+    if reason and block["certified_by"]:
+        block["certified_by_axes_alone"], block["certified_by"] = block["certified_by"], []
+        block["refuted_by_couplings"] = reason
+    return out
+
+
+def _refutation(loop: LoopDescription, coupled: dict[str, Any] | None, held: dict[str, Any] | None) -> str | None:
+    """Why no certificate of the aircraft's loop with its couplings can exist at the loop's delay bound, or None:
+    its exact constant-delay margin (the held law's for a held loop, where its scan was not cut short) lies
+    inside the bound, and a constant delay is one signal of every class the criteria certify."""
+    margin, how = None, ""
+    if loop.hold_s > 0:
+        if held is not None and not held["lower_bound"] and not held["infinite"]:
+            margin, how = held["value_s"], "with the law held at the control rate"
+        extra = 0.0  # the sampled margin has the hold and the packet age in it
+    else:
+        if coupled is not None and not coupled["lower_bound"] and not coupled["infinite"]:
+            margin, how = coupled["value_s"], "(continuous-time law)"
+        extra = loop.effective_delay_s(0.0) or 0.0
+    if margin is None or loop.network_delay_s + extra <= margin * (1 + 1e-3):
+        return None
+    return (f"the criteria certify the axes alone: with the identified couplings between them the aircraft's loop "
+            f"{how} loses stability at a constant delay of {margin:.3g} s, inside the delay bound "
+            f"{loop.network_delay_s:g} s, so no certificate of the loop as flown exists there")
 
 
 def _coupled(craft: LoopDescription, couplings: tuple, per_axis: dict[str, Any] | None, budget_s: float
