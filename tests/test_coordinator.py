@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 
 import numpy as np
 import pytest
@@ -110,7 +111,8 @@ def test_same_seed_gives_identical_runs_and_shared_initial_state_and_delays():
 def test_low_altitude_stops_the_run_and_keeps_the_data():
     # the reference descends at 1 m/s from 300 m (2.9 deg: shallower than the glide, flyable); the floor is
     # 298 m -> the fleet crosses it near t = 2 s
-    sc = scenario(reference__velocity_mps=[20.0, 0.0, 1.0], flight__min_altitude_m=298.0, duration_s=8.0)
+    # (at 20 m/s in all: the point masses' identification at that speed is the other tests' one)
+    sc = scenario(reference__velocity_mps=[math.sqrt(399.0), 0.0, 1.0], flight__min_altitude_m=298.0, duration_s=8.0)
     r = fly(sc)
     st = r.status
     assert st.kind == "diverged" and "min_altitude_m" in st.reason and st.agent in (0, 1)

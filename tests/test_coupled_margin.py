@@ -126,9 +126,10 @@ def test_a_certificate_of_the_axes_alone_that_the_couplings_refute_is_withdrawn(
     the couplings confirm by flying it (their differential error grows from 1 cm, and decays without the
     couplings) -- and the certificate must
     not stand: ``certified_by`` is empty, the per-axis verdict is kept as ``certified_by_axes_alone`` with the
-    reason, and the run warns before it flies."""
+    reason, and the run warns before it flies. With a mild cycle the certificate stands, saying what it covers."""
     from pathlib import Path
 
+    from test_sampled import COUPLINGS as MILD_CYCLE
     from test_sampled import LAGS as FIRST_ORDER
     from test_sampled import _differential_growth, _fopdt
 
@@ -142,7 +143,9 @@ def test_a_certificate_of_the_axes_alone_that_the_couplings_refute_is_withdrawn(
     over = {"control": {"alpha": 1.0, "gamma": 1.0}, "delay": {"kind": "constant", "max_delay_s": 0.1}}
     sc = load_scenario(root / "scenarios" / "lowgain_k3.toml", over)
     alone = certify_scenario(sc, lags=FIRST_ORDER, budget_s=20)["aircraft"]
-    assert alone["certified_by"]
+    assert alone["certified_by"] and "couplings_note" not in alone
+    mild = certify_scenario(sc, lags=FIRST_ORDER, couplings=MILD_CYCLE, budget_s=20)["aircraft"]
+    assert mild["certified_by"] == alone["certified_by"] and "each axis alone" in mild["couplings_note"]
     cert = certify_scenario(sc, lags=FIRST_ORDER, couplings=cycle, budget_s=20)
     craft = cert["aircraft"]
     held = craft["exact_margin_coupled_sampled"]

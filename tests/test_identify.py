@@ -315,8 +315,10 @@ def test_cache_key_changes_with_every_input(tmp_path):
     shutil.copytree(PROJECT_ROOT / "aircraft" / "aerosonde", root / "aircraft" / "aerosonde")
     base = cache_key("aerosonde", 20.0, 300.0, 120.0, None, root)
     assert cache_key("aerosonde", 20.0, 300.0, 120.0, None, root) == base
-    # a default section given explicitly is the same condition
+    # a default section given explicitly is the same condition, and so is another altitude floor (it only
+    # decides whether the identification may fly)
     assert cache_key("aerosonde", 20.0, 300.0, 120.0, {"max_bank_deg": 35.0}, root) == base
+    assert cache_key("aerosonde", 20.0, 300.0, 120.0, {"min_altitude_m": 100.0}, root) == base
     changed = [cache_key("aerosonde", 20.5, 300.0, 120.0, None, root),
                cache_key("aerosonde", 20.0, 310.0, 120.0, None, root),
                cache_key("aerosonde", 20.0, 300.0, 240.0, None, root),

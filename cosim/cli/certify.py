@@ -112,6 +112,8 @@ def _print_certificate(res: dict[str, Any], title: str) -> None:
                      f"{describe_margin(craft['exact_margin_coupled_sampled'])}"
                      if craft.get("exact_margin_coupled_sampled") else ""),
                   highlight=False, markup=False)
+        if craft.get("couplings_note"):
+            con.print(f"  {craft['couplings_note']}", highlight=False, markup=False)
         if craft.get("refuted_by_couplings"):
             con.print(f"  withdrawn: the axes alone are certified by {', '.join(craft['certified_by_axes_alone'])}; "
                       f"{craft['refuted_by_couplings']}", highlight=False, markup=False)

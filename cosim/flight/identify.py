@@ -837,14 +837,18 @@ def _source_files(aircraft: str, root: Path) -> list[Path]:
 def cache_key(aircraft: str, speed_mps: float, altitude_m: float, fdm_rate_hz: float = FDM_HZ, flight=None,
               root: Path | None = None) -> str:
     """SHA-256 (hex) of everything that changes the identification: the method version, the JSBSim version,
-    the contents of :func:`_source_files`, the condition and the effective ``[flight]`` section."""
+    the contents of :func:`_source_files`, the condition and the effective ``[flight]`` section (all of it but the
+    altitude floor)."""
     from importlib.metadata import version
 
     root = Path(root) if root is not None else PROJECT_ROOT
     h = hashlib.sha256()
+    # the altitude floor only decides whether the identification may fly (FLOOR_CLEARANCE_M above it), not what
+    # it measures: scenarios with other floors share one identification
+    section = {k: v for k, v in flight_dict(flight).items() if k != "min_altitude_m"}
     meta = {"version": IDENTIFY_VERSION, "jsbsim": version("jsbsim"), "aircraft": aircraft,
             "speed_mps": float(speed_mps), "altitude_m": float(altitude_m), "fdm_rate_hz": float(fdm_rate_hz),
-            "flight": {**flight_dict(flight), "fdm_rate_hz": float(fdm_rate_hz), "lag_compensation_s": 0.0}}
+            "flight": {**section, "fdm_rate_hz": float(fdm_rate_hz), "lag_compensation_s": 0.0}}
     h.update(json.dumps(meta, sort_keys=True).encode())
     for path in _source_files(aircraft, root):
         rel = path.relative_to(root) if path.is_relative_to(root) else path.name

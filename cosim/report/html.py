@@ -316,6 +316,8 @@ def certificate_view(cert: dict[str, Any] | None) -> dict[str, Any] | None:
             other.append(["aircraft's loop as flown: exact margin with the couplings and the law held at the "
                           "control rate", describe_margin(craft["exact_margin_coupled_sampled"])])
         other.append(["aircraft's loop certified by", ", ".join(craft.get("certified_by") or []) or "no criterion"])
+        if craft.get("couplings_note"):
+            other.append(["aircraft's loop: what the certificate covers", str(craft["couplings_note"])])
         if craft.get("refuted_by_couplings"):
             other.append(["aircraft's axes alone certified by (withdrawn)",
                           f"{', '.join(craft.get('certified_by_axes_alone') or [])}: {craft['refuted_by_couplings']}"])

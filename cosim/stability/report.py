@@ -221,7 +221,8 @@ def _aircraft(craft_loop: LoopDescription, couplings: tuple, chosen, options: Op
     """The aircraft's block of :func:`certify_scenario` and its top-level margins. With couplings, a certificate
     of the axes alone that a constant delay inside its bound refutes (the three-axis loop's exact margin is
     below it) is withdrawn: ``certified_by`` is emptied, the criteria that certified the axes alone are kept
-    under ``certified_by_axes_alone`` and ``refuted_by_couplings`` says why."""
+    under ``certified_by_axes_alone`` and ``refuted_by_couplings`` says why; one that stands has
+    ``couplings_note`` (:data:`COUPLINGS_NOTE`)."""
     craft = _cached(craft_loop, chosen, options).to_dict()
     block = {k: craft[k] for k in keys}
     out: dict[str, Any] = {"aircraft": block, "aircraft_margin_s": craft["exact_margin_s"],
@@ -236,7 +237,15 @@ def _aircraft(craft_loop: LoopDescription, couplings: tuple, chosen, options: Op
     if reason and block["certified_by"]:
         block["certified_by_axes_alone"], block["certified_by"] = block["certified_by"], []
         block["refuted_by_couplings"] = reason
+    elif block["certified_by"]:
+        block["couplings_note"] = COUPLINGS_NOTE
     return out
+
+
+#: what a per-axis certificate of the aircraft's loop with couplings does not cover
+COUPLINGS_NOTE = ("the criteria certify each axis alone; the identified couplings between the axes are covered by "
+                  "the exact constant-delay margin of the three axes only (exact_margin_coupled_sampled, "
+                  "exact_margin_coupled), not for time-varying delays")
 
 
 def _refutation(loop: LoopDescription, coupled: dict[str, Any] | None, held: dict[str, Any] | None) -> str | None:
