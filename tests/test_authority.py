@@ -182,3 +182,31 @@ def test_the_aerosonde_cross_track_authority_explains_its_bank_reversals(aeroson
         assert response.axes[axis].authority is None
     speeds = cross.surface_authority.speeds_mps
     assert speeds[0] < 20.0 < speeds[-1]
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_the_fits_scalar_recursion_is_the_point_masses_step(order):
+    """simulate()'s scalar recursion (the authority fit's) against the vectorised LimitedStep the point-mass model
+    flies, step by step, on random commands that drive the limit often (first and second order)."""
+    from cosim.flight.authority import LimitedStep
+
+    rng = np.random.default_rng(order)
+    if order == 1:
+        a, b, c = np.array([[-8.0]]), np.array([8.0]), np.array([1.0])
+    else:
+        a, b, c = realisation()
+    auth = SurfaceAuthority(4.0, 6.0)
+    u = rng.uniform(-3.0, 3.0, size=(3, 600))
+    ours = simulate(a, b, c, 0.05, u, DT, auth)
+    step = LimitedStep(a, b, DT, auth)
+    delay = round(0.05 / DT)
+    x, y, held = np.zeros((3, a.shape[0])), [np.zeros(3)], 0
+    for k in range(u.shape[1]):
+        w = u[:, k - delay] if k >= delay else np.zeros(3)
+        v = x @ a[-1] + auth.damping_per_s[0] * x[:, -1] + b[-1] * w
+        held += int(np.sum(np.abs(v) > auth.limit[0]))
+        x = step(x, w)
+        y.append(x @ c)
+    y = np.array(y).T
+    assert held > 0.2 * u.size  # the limit is met often
+    np.testing.assert_allclose(ours, 0.5 * (y[:, :-1] + y[:, 1:]), rtol=1e-12, atol=1e-12)

@@ -29,6 +29,7 @@ same stepping).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,14 +161,63 @@ def simulate(a: np.ndarray, b: np.ndarray, c: np.ndarray, dead_time_s: float, u:
     rows = np.atleast_2d(u)
     delay = round(dead_time_s / dt_s)
     w = np.concatenate([np.zeros((rows.shape[0], delay)), rows], axis=1)[:, :rows.shape[1]]
-    step = (authority or LINEAR).stepper(a, b, dt_s)
-    x = np.zeros((rows.shape[0], a.shape[0]))
-    y = np.zeros((rows.shape[0], rows.shape[1] + 1))
-    for k in range(rows.shape[1]):
-        x = step(x, w[:, k])
-        y[:, k + 1] = x @ c
+    if authority is not None and len(authority.speeds_mps) == 1:
+        y = _limited_rows(LimitedStep(a, b, dt_s, authority), c, w)
+    else:
+        step = (authority or LINEAR).stepper(a, b, dt_s)
+        x = np.zeros((rows.shape[0], a.shape[0]))
+        y = np.zeros((rows.shape[0], rows.shape[1] + 1))
+        for k in range(rows.shape[1]):
+            x = step(x, w[:, k])
+            y[:, k + 1] = x @ c
     out = 0.5 * (y[:, :-1] + y[:, 1:])
     return out.reshape(u.shape)
+
+
+def _limited_rows(step: LimitedStep, c: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The outputs ``(m, N + 1)`` (from rest) of :class:`LimitedStep` with a constant (d, L) driven by the rows
+    of ``w`` ``(m, N)``, one scalar recursion per row: the same arithmetic as ``step``'s, without its per-step
+    array overhead (the authority fit simulates some 800 000 steps of two states; 40 s of an identification
+    through ``step``, a tenth of it so)."""
+    d, lim = step.authority.damping_per_s[0], step.authority.limit[0]
+    h = step.dt
+    dh = d * h
+    if dh < 1e-6:
+        e1, e2 = h * (1.0 - 0.5 * dh), h * h * (0.5 - dh / 6.0)
+    else:
+        e1 = -math.expm1(-dh) / d
+        e2 = (h - e1) / d
+    decay = math.exp(-dh)
+    two = step.phi.shape[0] == 2
+
+    def padded(values) -> list[float]:  # one state: the second is never used
+        return [*np.ravel(values).tolist(), 0.0][:2]
+
+    (p00, p01), (p10, p11) = step.phi.tolist() if two else (padded(step.phi), [0.0, 0.0])
+    g0, g1 = padded(step.gam)
+    r0, r1 = padded(step.row)
+    c0, c1 = padded(c)
+    gain = step.gain
+    out = np.zeros((w.shape[0], w.shape[1] + 1))
+    for i, row in enumerate(w.tolist()):
+        x0 = x1 = 0.0
+        ys = [0.0]
+        for u in row:
+            last = x1 if two else x0
+            v = (x0 * r0 + x1 * r1 if two else x0 * r0) + d * last + gain * u
+            if abs(v) > lim:
+                drive = math.copysign(lim, v)
+                if two:
+                    x0, x1 = x0 + last * e1 + drive * e2, last * decay + drive * e1
+                else:
+                    x0 = last * decay + drive * e1
+            elif two:
+                x0, x1 = x0 * p00 + x1 * p01 + u * g0, x0 * p10 + x1 * p11 + u * g1
+            else:
+                x0 = x0 * p00 + u * g0
+            ys.append(x0 * c0 + x1 * c1 if two else x0 * c0)
+        out[i] = ys
+    return out
 
 
 class Linear:
