@@ -517,7 +517,6 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     from cosim.monitors import Guard
     from cosim.network.channel import Channel
     from cosim.network.faults import FaultTimeline
-    from cosim.outcomes import Event
 
     sc = scenario
     n = sc.agents.count
@@ -525,9 +524,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     dt = 1.0 / fdm
     steps = round(sc.duration_s * fdm)
     t_out = sc.integration.output_times(sc.duration_s)
-    out_step = np.round(t_out * fdm).astype(int)
-    out_index = np.full(steps + 1, -1)
-    out_index[out_step[out_step <= steps]] = np.nonzero(out_step <= steps)[0]
+    out_index = _output_index(t_out, fdm, steps)
     timeline = timeline if timeline is not None else FaultTimeline.from_scenario(sc)
     channel = Channel.from_scenario(sc, sc.build_topology().adjacency, delay, timeline=timeline)
     law = FormationLaw.from_scenario(sc) if law is None else law
@@ -543,28 +540,12 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     p = np.asarray(p_init, dtype=float).copy()
     # at rest: trimmed straight flight realises no acceleration
     lags = _Lags(model.lags, n, dt, model.authority, model.couplings)
+    realised = _Realised(lags, n, dt, disturbance_mps2)
     u = np.zeros((n, 3))
     status = Status("completed", time_s=float(sc.duration_s))
     wind = MeanWind(sc.environment) if air else None
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
-
-    last_along = np.zeros(n)  # the realised along-track acceleration of the last step (at rest)
-
-    def realised(k: int, full_thrust: np.ndarray | None = None, rise_s: np.ndarray | None = None) -> np.ndarray:
-        """Path-frame accelerations at step k: the lags', along the path at most ``full_thrust`` ``(n,)`` and
-        approaching it from the last step's no faster than the thrust rises (time constant ``rise_s``; the module
-        docstring: the along response's lead has no throttle left there), and a study's disturbance."""
-        nonlocal last_along
-        a = lags.realised()
-        if full_thrust is not None:
-            ceiling = full_thrust
-            if rise_s is not None:
-                ceiling = np.minimum(full_thrust, np.maximum(last_along, last_along + (full_thrust - last_along) * (
-                    -np.expm1(-dt / rise_s))))
-            a[:, 0] = np.minimum(a[:, 0], ceiling)
-            last_along = a[:, 0].copy()
-        return a if disturbance_mps2 is None else a + disturbance_mps2[k]
 
     k = 0
     a_next = realised(0)  # at rest
@@ -587,15 +568,9 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
             j = out_index[k]
             if j >= 0:
                 rec.sample(j, q, p, u, speed, a_path, flags)
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))):
-                    i = int(np.nonzero(~np.isfinite(q).all(axis=1))[0][0]) if not np.isfinite(q).all() else 0
-                    reason = f"non-finite state of UAV {i + 1}"
-                    status = Status("diverged", reason, t, i, event=Event("non_finite", name, t, "safety", (i,),
-                                                                           reason))
-                    break
-                stop = guard.check(j, q, p, speed)
-                if stop is not None:
-                    status = Status("diverged", stop.message, t, stop.agents[0] if stop.agents else None, event=stop)
+                stopped = _judge(guard, j, t, q, p, speed, name)
+                if stopped is not None:
+                    status = stopped
                     break
             if k == steps:
                 break
@@ -610,6 +585,54 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         status = Status("interrupted", reason="interrupted by the user", time_s=float(k * dt),
                         advice="the data up to the interruption are kept")
     return rec.trajectory(), status
+
+
+def _output_index(t_out: np.ndarray, fdm_hz: float, steps: int) -> np.ndarray:
+    """``(steps + 1,)``: the output sample each integration step writes, -1 for none."""
+    out_step = np.round(t_out * fdm_hz).astype(int)
+    out_index = np.full(steps + 1, -1)
+    out_index[out_step[out_step <= steps]] = np.nonzero(out_step <= steps)[0]
+    return out_index
+
+
+def _judge(guard, j: int, t: float, q: np.ndarray, p: np.ndarray, speed: np.ndarray, name: str) -> Status | None:
+    """The status that stops the flight at output sample ``j`` (a non-finite state, a guard's stop event), or
+    None."""
+    from cosim.outcomes import Event
+
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))):
+        i = int(np.nonzero(~np.isfinite(q).all(axis=1))[0][0]) if not np.isfinite(q).all() else 0
+        reason = f"non-finite state of UAV {i + 1}"
+        return Status("diverged", reason, t, i, event=Event("non_finite", name, t, "safety", (i,), reason))
+    stop = guard.check(j, q, p, speed)
+    if stop is None:
+        return None
+    return Status("diverged", stop.message, t, stop.agents[0] if stop.agents else None, event=stop)
+
+
+class _Realised:
+    """The point masses' realised path-frame accelerations at each integration step: the lags', along the path
+    at most full thrust and approaching it from the last step's no faster than the thrust rises (the module
+    docstring: the along response's lead has no throttle left there), and a study's disturbance."""
+
+    def __init__(self, lags: _Lags, n: int, dt: float, disturbance_mps2: np.ndarray | None):
+        self.lags, self.dt, self.disturbance = lags, dt, disturbance_mps2
+        self.last_along = np.zeros(n)  # the realised along-track acceleration of the last step (at rest)
+
+    def __call__(self, k: int, full_thrust: np.ndarray | None = None, rise_s: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """``(n, 3)`` at step ``k``; ``full_thrust`` ``(n,)`` the ceiling along the path (m/s^2), ``rise_s``
+        ``(n,)`` the thrust's rise time constant (s); None: no ceiling, no rise."""
+        a = self.lags.realised()
+        if full_thrust is not None:
+            ceiling = full_thrust
+            if rise_s is not None:
+                last = self.last_along
+                ceiling = np.minimum(full_thrust, np.maximum(last, last + (full_thrust - last) * (
+                    -np.expm1(-self.dt / rise_s))))
+            a[:, 0] = np.minimum(a[:, 0], ceiling)
+            self.last_along = a[:, 0].copy()
+        return a if self.disturbance is None else a + self.disturbance[k]
 
 
 def guidance_command(u: np.ndarray, p: np.ndarray, frame: tuple, a_path: np.ndarray,
