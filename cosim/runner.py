@@ -104,20 +104,21 @@ def _margin(block: dict[str, Any]) -> tuple[float | None, bool]:
     """(margin in s or None = infinite, whether it is the sampled one) of a certificate block: the sampled one
     unless it is only a lower bound (a scan the size limit or the time budget stopped), then the continuous-time
     law's (a loss of stability below the delay bound is then never one that was not found)."""
-    held = block.get("exact_margin_sampled")
-    if held and not held.get("lower_bound"):
-        return block.get("exact_margin_sampled_s"), True
-    return block.get("exact_margin_s"), False
+    return _held_or_continuous(block.get("exact_margin_sampled"), block.get("exact_margin_s"))
 
 
 def _coupled_margin(craft: dict[str, Any]) -> tuple[float | None, bool]:
-    """(margin in s or None, whether it is the held law's) of the aircraft block with the couplings between the
-    axes: the held law's unless it is missing or only a lower bound, then the continuous-time law's (None where
-    neither is computed, or the margin is infinite)."""
-    held = craft.get("exact_margin_coupled_sampled")
+    """:func:`_margin` of the aircraft block's margins with the couplings between the axes (None also where
+    neither is computed)."""
+    return _held_or_continuous(craft.get("exact_margin_coupled_sampled"),
+                               (craft.get("exact_margin_coupled") or {}).get("value_s"))
+
+
+def _held_or_continuous(held: dict[str, Any] | None, continuous_s: float | None) -> tuple[float | None, bool]:
+    """(the held law's margin, True) unless it is missing or only a lower bound, else (``continuous_s``, False)."""
     if held and not held.get("lower_bound"):
         return held.get("value_s"), True
-    return (craft.get("exact_margin_coupled") or {}).get("value_s"), False
+    return continuous_s, False
 
 
 def short_run_events(scenario) -> list[Event]:

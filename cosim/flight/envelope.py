@@ -120,7 +120,6 @@ def level_flight(model: str, root: Path | str, altitude_m: float, floor_factor: 
 
 
 @lru_cache(maxsize=256)
-@lru_cache(maxsize=256)
 def _trim_point(model: str, root: str, altitude_m: float, speed_mps: float):
     ac = _aircraft(model, Path(root))
     ac.start([0.0, 0.0, -altitude_m], [speed_mps, 0.0, 0.0])

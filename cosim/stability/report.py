@@ -97,11 +97,22 @@ def certify_loop(loop: LoopDescription, criteria: tuple[Criterion, ...] = CRITER
     t0 = time.perf_counter()
     certs = {c.name: c.certify(loop, options) for c in criteria}
     margin = loop_margin(loop)
-    # scanned to twice the loop's delay bound (1 s at least): what a scenario needs to know is whether it has room
-    held = sampled_margin(loop, max(1.0, 2.0 * (loop.effective_max_delay_s or 0.0)), margin, options.budget_s)
+    held = sampled_margin(loop, _scan_length_s(loop), margin, options.budget_s)
     violations = _soundness(loop, certs, held if loop.hold_s > 0 else margin)
     literal = literal_offsets(loop) if loop.law == "literal" else None
     return CertificateReport(loop, certs, margin, literal, violations, time.perf_counter() - t0, sampled_margin=held)
+
+
+def _scan_length_s(loop: LoopDescription) -> float:
+    """How far the held law's margins are scanned (s): twice the loop's delay bound, 1 s at least -- what a
+    scenario needs to know is whether it has room."""
+    return max(1.0, 2.0 * (loop.effective_max_delay_s or 0.0))
+
+
+def _delay_on_top_s(loop: LoopDescription) -> float:
+    """What the loop adds to the network delay before a constant-delay margin applies (s): nothing for a held
+    law (its sampled margin has the hold and the packet age in it), else its jitter and packet age."""
+    return 0.0 if loop.hold_s > 0 else (loop.effective_delay_s(0.0) or 0.0)
 
 
 def _soundness(loop: LoopDescription, certs: dict[str, Certificate], margin: ExactMargin | None) -> list[str]:
@@ -110,8 +121,8 @@ def _soundness(loop: LoopDescription, certs: dict[str, Certificate], margin: Exa
     if margin is None or margin.lower_bound or math.isinf(margin.value_s):
         return []
     # the certified network delay bound must not exceed the shared constant-delay margin (minus the delays the
-    # loop adds on top of the network's: jitter and packet age; the sampled margin has the hold and the age in it)
-    extra = 0.0 if loop.hold_s > 0 else (loop.effective_delay_s(0.0) or 0.0)
+    # loop adds on top of the network's)
+    extra = _delay_on_top_s(loop)
     out = []
     for name, c in certs.items():
         claimed = c.bound.as_seconds() if c.bound.kind in ("value", "every", "at_least") else 0.0
@@ -252,16 +263,12 @@ def _refutation(loop: LoopDescription, coupled: dict[str, Any] | None, held: dic
     """Why no certificate of the aircraft's loop with its couplings can exist at the loop's delay bound, or None:
     its exact constant-delay margin (the held law's for a held loop, where its scan was not cut short) lies
     inside the bound, and a constant delay is one signal of every class the criteria certify."""
-    margin, how = None, ""
-    if loop.hold_s > 0:
-        if held is not None and not held["lower_bound"] and not held["infinite"]:
-            margin, how = held["value_s"], "with the law held at the control rate"
-        extra = 0.0  # the sampled margin has the hold and the packet age in it
-    else:
-        if coupled is not None and not coupled["lower_bound"] and not coupled["infinite"]:
-            margin, how = coupled["value_s"], "(continuous-time law)"
-        extra = loop.effective_delay_s(0.0) or 0.0
-    if margin is None or loop.network_delay_s + extra <= margin * (1 + 1e-3):
+    exact, how = (held, "with the law held at the control rate") if loop.hold_s > 0 else (
+        coupled, "(continuous-time law)")
+    if exact is None or exact["lower_bound"] or exact["infinite"]:
+        return None
+    margin = exact["value_s"]
+    if loop.network_delay_s + _delay_on_top_s(loop) <= margin * (1 + 1e-3):
         return None
     return (f"the criteria certify the axes alone: with the identified couplings between them the aircraft's loop "
             f"{how} loses stability at a constant delay of {margin:.3g} s, inside the delay bound "
@@ -282,8 +289,7 @@ def _coupled(craft: LoopDescription, couplings: tuple, per_axis: dict[str, Any] 
     axes = math.inf if per_axis["infinite"] else float(per_axis["value_s"])
     continuous = coupled_margin(craft.topology, craft.alpha, craft.gamma, craft.lags, couplings, float(craft.lead_s),
                                 axes)
-    held = sampled_coupled_margin(craft, couplings, max(1.0, 2.0 * (craft.effective_max_delay_s or 0.0)), continuous,
-                                  budget_s)
+    held = sampled_coupled_margin(craft, couplings, _scan_length_s(craft), continuous, budget_s)
     return continuous.to_dict(), None if held is None else held.to_dict()
 
 

@@ -96,9 +96,7 @@ def sampled_coupled_margin(loop: LoopDescription, couplings: tuple, max_scan_s: 
     scan stops one period beyond it. ``budget_s``: the wall time the scan may take (s)."""
     if not _computed(loop) or loop.lags is None:
         return None
-    period = float(loop.hold_s)
-    cap = max_scan_s if continuous is None or not math.isfinite(continuous.value_s) else min(
-        max_scan_s, continuous.value_s + period)
+    cap = _cap(continuous, "coupled", float(loop.hold_s), max_scan_s)
     per_axis, bounded, timed_out = _scan_axes(loop, {"coupled": coupled_model(loop, couplings)}, {"coupled": cap},
                                               budget_s)
     label = (_label(loop) + "; the aircraft's identified responses and the couplings between the axes ("
