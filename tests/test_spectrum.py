@@ -201,3 +201,24 @@ def test_the_regular_graph_shortcut_gives_the_pencils_eigenvalues(spec):
         ours = zs(w)
         assert len(ours) == len(truth)
         np.testing.assert_allclose(np.sort_complex(ours), np.sort_complex(truth), rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_batched_scan_of_a_pencil_gives_its_generalised_eigenvalues(seed):
+    """The scan solves L^-1 R v = nu v for all frequencies at once (z = 1 / nu); the refinements solve the
+    generalised problem L v = z R v one frequency at a time with QZ (scipy). Both must give the same finite z,
+    with a singular R (infinite eigenvalues to drop) and an L that depends on the frequency."""
+    from cosim.stability.spectrum import Pencil
+
+    rng = np.random.default_rng(seed)
+    m = 5
+    a0, own = rng.normal(size=(m, m)), rng.normal(size=(m, m))
+    r = rng.normal(size=(m, m))
+    r[:, 0] = r[:, 1]  # rank m - 1: one infinite eigenvalue
+    pencil = Pencil(lambda ws: (1j * ws[:, None, None] * np.eye(m) - a0 - own * np.exp(-0.3j * ws)[:, None, None],
+                                r.astype(complex)))
+    ws = np.geomspace(1e-3, 1e2, 40)
+    for w, batched in zip(ws, pencil.on_grid(ws), strict=True):
+        scalar = pencil(w)
+        assert len(batched) == len(scalar) == m - 1
+        np.testing.assert_allclose(np.sort_complex(batched), np.sort_complex(scalar), rtol=1e-8, atol=1e-10)

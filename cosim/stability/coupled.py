@@ -36,7 +36,7 @@ import scipy.linalg
 from scipy.optimize import minimize_scalar
 
 from cosim.stability.margin import ExactMargin
-from cosim.stability.spectrum import _crossings_from, _finite
+from cosim.stability.spectrum import Pencil, _crossings_from, _finite
 
 AXES = ("along", "cross", "vertical")
 #: Points of the frequency grid of the crossing searches.
@@ -45,20 +45,39 @@ GRID_POINTS = 1500
 EPS_TOLERANCE = 1e-7
 
 
-def transfer(lag, s: complex) -> complex:
-    """``c (sI - a)^-1 b e^{-theta s}`` of a :class:`cosim.stability.loop.AxisLag` at the complex ``s``."""
+def transfer(lag, s):
+    """``c (sI - a)^-1 b e^{-theta s}`` of a :class:`cosim.stability.loop.AxisLag` at the complex ``s`` (a
+    scalar, or an array of shape ``(k,)``: the same shape out)."""
+    s_arr = np.atleast_1d(np.asarray(s, dtype=complex))
     n = lag.a.shape[0]
-    return complex(lag.c @ np.linalg.solve(s * np.eye(n) - lag.a, lag.b)) * np.exp(-s * lag.dead_time_s)
+    x = np.linalg.solve(s_arr[:, None, None] * np.eye(n) - lag.a, np.broadcast_to(lag.b[:, None], (len(s_arr), n, 1)))
+    out = (x[:, :, 0] @ lag.c) * np.exp(-s_arr * lag.dead_time_s)
+    return complex(out[0]) if np.ndim(s) == 0 else out
 
 
-def response_matrix(lags: dict, couplings: tuple, s: complex) -> tuple[np.ndarray, np.ndarray]:
-    """``(D, C)`` at ``s``, each ``(3, 3)``: the axes' own responses (diagonal) and the couplings (a
-    :class:`cosim.pointmass.Coupling` at (target, source)); G = D + C."""
-    d = np.diag([transfer(lags[axis], s) for axis in AXES])
-    c = np.zeros((3, 3), dtype=complex)
+def response_matrix(lags: dict, couplings: tuple, s):
+    """``(D, C)`` at ``s``, each ``(3, 3)`` (``(k, 3, 3)`` for an array of ``k`` values of ``s``): the axes' own
+    responses (diagonal) and the couplings (a :class:`cosim.pointmass.Coupling` at (target, source)); G = D + C."""
+    s_arr = np.atleast_1d(np.asarray(s, dtype=complex))
+    d = np.zeros((len(s_arr), 3, 3), dtype=complex)
+    c = np.zeros_like(d)
+    for i, axis in enumerate(AXES):
+        d[:, i, i] = transfer(lags[axis], s_arr)
     for cp in couplings:
-        c[AXES.index(cp.target), AXES.index(cp.source)] += transfer(cp.lag, s)
-    return d, c
+        c[:, AXES.index(cp.target), AXES.index(cp.source)] += transfer(cp.lag, s_arr)
+    return (d[0], c[0]) if np.ndim(s) == 0 else (d, c)
+
+
+def _kron(g: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``kron(g[k], m)`` for each ``k``: ``(k, 3, 3)`` and ``(n, n)`` to ``(k, 3 n, 3 n)``."""
+    k, p = g.shape[0], g.shape[1] * m.shape[0]
+    return np.einsum("kij,ab->kiajb", g, m).reshape(k, p, p)
+
+
+def _kron_each(g: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``kron(g[k], m[k])`` for each ``k``: ``(k, 3, 3)`` and ``(k, n, n)`` to ``(k, 3 n, 3 n)``."""
+    k, p = g.shape[0], g.shape[1] * m.shape[1]
+    return np.einsum("kij,kab->kiajb", g, m).reshape(k, p, p)
 
 
 class CoupledLoop:
@@ -71,39 +90,45 @@ class CoupledLoop:
         self.kmat, self.adj = np.asarray(kmat, dtype=float), np.asarray(adj, dtype=float)
         self.gamma, self.lead, self.lags, self.couplings = float(gamma), float(lead_s), lags, tuple(couplings)
 
-    def _terms(self, w: float) -> tuple[complex, np.ndarray, np.ndarray, complex, complex]:
-        s = 1j * w
+    def _terms(self, ws: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``s = j w``, ``D`` and ``C`` (``(k, 3, 3)``), ``c_own`` and ``c_nb`` at the ``k`` frequencies ``ws``."""
+        s = 1j * np.asarray(ws, dtype=float)
         d, c = response_matrix(self.lags, self.couplings, s)
         c_own = 1 + (self.gamma + self.lead) * s + self.gamma * self.lead * s * s
         return s, d, c, c_own, 1 + self.gamma * s
 
-    def delay_eigenvalues(self, w: float) -> np.ndarray:
-        """The finite z of the pencil at s = j w."""
-        s, d, c, c_own, c_nb = self._terms(w)
-        g = d + c
-        left = s * s * np.eye(3 * self.adj.shape[0]) + c_own * np.kron(g, self.kmat)
-        al, be = scipy.linalg.eig(left, c_nb * np.kron(g, self.adj), right=False, homogeneous_eigvals=True)
-        return _finite(al, be)
+    def delay_pencil(self) -> Pencil:
+        """The pencil in z of the module docstring, at every s = j w."""
+        eye = np.eye(3 * self.adj.shape[0])
 
-    def coupling_eigenvalues(self, w: float) -> np.ndarray:
+        def matrices(ws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            s, d, c, c_own, c_nb = self._terms(ws)
+            g = d + c
+            left = (s * s)[:, None, None] * eye + c_own[:, None, None] * _kron(g, self.kmat)
+            return left, c_nb[:, None, None] * _kron(g, self.adj)
+
+        return Pencil(matrices)
+
+    def coupling_pencil(self) -> Pencil:
         """The finite eps with (s^2 I - (D + eps C) kron M_0) v = 0 at s = j w, tau = 0."""
-        s, d, c, c_own, c_nb = self._terms(w)
-        m0 = -c_own * self.kmat + c_nb * self.adj
-        left = s * s * np.eye(3 * self.adj.shape[0]) - np.kron(d, m0)
-        al, be = scipy.linalg.eig(left, np.kron(c, m0), right=False, homogeneous_eigvals=True)
-        return _finite(al, be)
+        eye = np.eye(3 * self.adj.shape[0])
+
+        def matrices(ws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            s, d, c, c_own, c_nb = self._terms(ws)
+            m0 = -c_own[:, None, None] * self.kmat + c_nb[:, None, None] * self.adj
+            return (s * s)[:, None, None] * eye - _kron_each(d, m0), _kron_each(c, m0)
+
+        return Pencil(matrices)
 
     def w_max(self) -> float:
         """A frequency beyond which no root of the loop lies on the imaginary axis for any delay: a root there
         needs w^2 <= ||G(jw)|| (||K|| |c_own| + ||A|| |c_nb|), and G rolls off. Doubled from the last grid
         frequency that fails the bound (up to 1e6 rad/s)."""
         nk, na = np.linalg.norm(self.kmat, 2), np.linalg.norm(self.adj, 2)
-        last = 1.0
-        for w in np.geomspace(1e-3, 1e6, 400):
-            _, d, c, c_own, c_nb = self._terms(w)
-            if w * w <= np.linalg.norm(d + c, 2) * (nk * abs(c_own) + na * abs(c_nb)):
-                last = w
-        return 2.0 * last
+        ws = np.geomspace(1e-3, 1e6, 400)
+        _, d, c, c_own, c_nb = self._terms(ws)
+        fails = ws * ws <= np.linalg.norm(d + c, 2, axis=(1, 2)) * (nk * np.abs(c_own) + na * np.abs(c_nb))
+        return 2.0 * float(ws[fails][-1]) if fails.any() else 2.0
 
 
 def zero_delay_crossing(loop: CoupledLoop, w_max: float, points: int = GRID_POINTS) -> float | None:
@@ -112,12 +137,13 @@ def zero_delay_crossing(loop: CoupledLoop, w_max: float, points: int = GRID_POIN
     its distance to the segment over a log grid, refined; and at w = 0, where a root passes through the origin
     when D(0) + eps C(0) is singular (M_0(0) = A - K is not: the pinning alpha > 0)."""
 
+    pencil = loop.coupling_pencil()
+
+    def to_segment(eps: np.ndarray) -> float:
+        return float(np.min(np.abs(eps - np.clip(eps.real, 0.0, 1.0)))) if eps.size else math.inf
+
     def distance(w: float) -> float:
-        eps = loop.coupling_eigenvalues(w)
-        if eps.size == 0:
-            return math.inf
-        re = np.clip(eps.real, 0.0, 1.0)
-        return float(np.min(np.abs(eps - re)))
+        return to_segment(pencil(w))
 
     d0, c0 = response_matrix(loop.lags, loop.couplings, 0.0)
     al, be = scipy.linalg.eig(d0, -c0, right=False, homogeneous_eigvals=True)
@@ -125,7 +151,7 @@ def zero_delay_crossing(loop: CoupledLoop, w_max: float, points: int = GRID_POIN
     if np.any((np.abs(eps0.imag) < EPS_TOLERANCE) & (eps0.real >= -EPS_TOLERANCE) & (eps0.real <= 1 + EPS_TOLERANCE)):
         return 0.0
     grid = np.geomspace(1e-5, w_max, points)
-    dist = np.array([distance(w) for w in grid])
+    dist = np.array([to_segment(eps) for eps in pencil.on_grid(grid)])
     for i in range(1, len(grid) - 1):
         if dist[i] <= dist[i - 1] and dist[i] <= dist[i + 1]:
             res = minimize_scalar(distance, bounds=(grid[i - 1], grid[i + 1]), method="bounded",
@@ -168,7 +194,7 @@ def coupled_margin(topology, alpha: float, gamma: float, lags: dict, couplings: 
         if w0 is not None:
             return ExactMargin(0.0, False, label, "the couplings put a root on the imaginary axis without network "
                                                    "delay", {"omega_rad_s": w0, "axis": "coupled"})
-        for cr in _crossings_from(block.delay_eigenvalues, w_max, GRID_POINTS):
+        for cr in _crossings_from(block.delay_pencil(), w_max, GRID_POINTS):
             if cr.tau_s < best:
                 best, where = cr.tau_s, {"omega_rad_s": float(cr.omega), "axis": "coupled"}
     return ExactMargin(best, False, label, method, where)

@@ -24,15 +24,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from cosim.stability.loop import DelaySystem, LoopDescription
 from cosim.stability.spectrum import (
+    Pencil,
     _crossings_from,
-    _finite,
     consensus_pencil,
-    delay_crossings,
-    exact_margin,
+    first_crossing,
     rightmost_roots,
 )
 
@@ -116,11 +114,8 @@ def loop_margin(loop: LoopDescription) -> ExactMargin | None:
     if loop.lags is None and loop.law != "velocity_predict":
         a0, a1 = loop_matrices(loop)
         pencil = consensus_pencil(loop.topology.adjacency, loop.alpha, loop.gamma)
-        m = exact_margin(a0, a1, pencil=pencil)
-        crossing = None
-        if 0 < m < math.inf:
-            cr = delay_crossings(a0, a1, pencil=pencil)[0]
-            crossing = {"omega_rad_s": cr.omega, "axis": "all"}
+        m, cr = first_crossing(a0, a1, pencil=pencil)
+        crossing = None if cr is None else {"omega_rad_s": cr.omega, "axis": "all"}
         return ExactMargin(m, False, label, "crossing frequencies of the consensus pencil", crossing)
     if loop.lags is None:
         return _velocity_predict_margin(loop, label)
@@ -198,6 +193,13 @@ def _frozen(system: DelaySystem) -> tuple[np.ndarray, np.ndarray, float, np.ndar
     return a, own, theta, nb
 
 
+def _axis_pencil(a: np.ndarray, own: np.ndarray, theta: float, nb: np.ndarray) -> Pencil:
+    """``(jw I - A - Own e^{-jw theta}) v = z Nb v``: one axis's loop with its dead time ``theta`` on both terms."""
+    eye = np.eye(a.shape[0])
+    return Pencil(lambda ws: (1j * ws[:, None, None] * eye - a - own * np.exp(-1j * ws * theta)[:, None, None],
+                              nb.astype(complex)))
+
+
 def _aircraft_margin(loop: LoopDescription, label: str) -> ExactMargin:
     from dataclasses import replace
 
@@ -219,15 +221,8 @@ def _aircraft_margin(loop: LoopDescription, label: str) -> ExactMargin:
             if abscissa >= 0:
                 per_axis[axis] = 0.0
                 return ExactMargin(0.0, False, label, "unstable without network delay", {"axis": axis}, per_axis)
-            eye = np.eye(a.shape[0])
-
-            def zs(w: float, a=a, own=own, theta=theta, nb=nb, eye=eye) -> np.ndarray:
-                left = 1j * w * eye - a - own * np.exp(-1j * w * theta)
-                al, be = scipy.linalg.eig(left, nb.astype(complex), right=False, homogeneous_eigvals=True)
-                return _finite(al, be)
-
             w_max = (np.linalg.norm(a, 2) + np.linalg.norm(own, 2) + np.linalg.norm(nb, 2)) * 1.01 + 1e-9
-            for cr in _crossings_from(zs, float(w_max), 3000):
+            for cr in _crossings_from(_axis_pencil(a, own, theta, nb), float(w_max), 3000):
                 period = 2 * math.pi / cr.omega
                 tau = cr.tau_s - theta
                 while tau < 0:
@@ -252,11 +247,8 @@ def consensus_margin(topology, alpha: float, gamma: float) -> dict[str, Any]:
     alpha, gamma = check_gains(alpha, gamma)
     a0, a1 = error_system(topology, alpha, gamma)
     pencil = consensus_pencil(topology.adjacency, alpha, gamma)
-    margin = exact_margin(a0, a1, pencil=pencil)
-    crossing = None
-    if 0 < margin < math.inf:
-        cr = delay_crossings(a0, a1, pencil=pencil)[0]
-        crossing = {"omega_rad_s": cr.omega, "z_re": cr.z.real, "z_im": cr.z.imag}
+    margin, cr = first_crossing(a0, a1, pencil=pencil)
+    crossing = None if cr is None else {"omega_rad_s": cr.omega, "z_re": cr.z.real, "z_im": cr.z.imag}
     return {"exact_margin_s": None if math.isinf(margin) else float(margin), "crossing": crossing}
 
 

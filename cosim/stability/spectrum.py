@@ -41,20 +41,74 @@ def _finite(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return alpha[keep] / beta[keep]
 
 
-def generic_pencil(a0: np.ndarray, a1: np.ndarray) -> Callable[[float], np.ndarray]:
-    """``w -> finite z`` with ``(jw I - A0) v = z A1 v`` (size ``m x m``)."""
-    a0 = np.asarray(a0, dtype=float)
-    a1 = np.asarray(a1, dtype=float)
-    eye = np.eye(a0.shape[0])
+class Pencil:
+    """The finite eigenvalues ``z`` of ``L(w) v = z R(w) v``, at one frequency or on a whole grid.
 
-    def zs(w: float) -> np.ndarray:
-        al, be = scipy.linalg.eig(1j * w * eye - a0, a1.astype(complex), right=False, homogeneous_eigvals=True)
+    Parameters
+    ----------
+    matrices : callable
+        ``ws -> (L, R)`` for an array of ``k`` frequencies (rad/s): ``L`` of shape ``(k, m, m)``, ``R`` of shape
+        ``(k, m, m)`` or ``(m, m)`` (the same at every frequency), complex.
+
+    Notes
+    -----
+    At one frequency (``pencil(w)``, the refinements) the generalised eigenproblem is solved as it stands (QZ,
+    infinite eigenvalues dropped by :func:`_finite`). On a grid (:meth:`on_grid`, the scan) it is solved as the
+    standard problem ``L^-1 R v = nu v``, ``z = 1 / nu``, for all frequencies in one batched call: the scan is
+    thousands of small problems, and scipy's per-call overhead was most of a margin's time. A grid on which some
+    ``L(w)`` is singular falls back to the generalised form.
+    """
+
+    def __init__(self, matrices: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]):
+        self.matrices = matrices
+
+    def __call__(self, w: float) -> np.ndarray:
+        left, right = self.matrices(np.array([float(w)]))
+        right = right if right.ndim == 2 else right[0]
+        al, be = scipy.linalg.eig(left[0], right, right=False, homogeneous_eigvals=True)
         return _finite(al, be)
 
-    return zs
+    def on_grid(self, ws: np.ndarray) -> list[np.ndarray]:
+        """The finite ``z`` at each frequency of ``ws`` (a list of arrays: their number can differ)."""
+        left, right = self.matrices(np.asarray(ws, dtype=float))
+        try:
+            nu = np.linalg.eigvals(np.linalg.solve(left, np.broadcast_to(right, left.shape)))
+        except np.linalg.LinAlgError:
+            return [self(w) for w in ws]
+        # nu = 0 is an infinite z (the scalar form's |beta| <= 1e-11 |alpha|)
+        return [1.0 / v[np.abs(v) > 1e-11] for v in nu]
 
 
-def consensus_pencil(adjacency: np.ndarray, alpha: float, gamma: float) -> Callable[[float], np.ndarray]:
+def _on_grid(zs: Callable[[float], np.ndarray], ws: np.ndarray) -> list[np.ndarray]:
+    """``zs`` at every frequency of ``ws``: batched when ``zs`` can (:meth:`Pencil.on_grid`)."""
+    batched = getattr(zs, "on_grid", None)
+    return batched(ws) if batched is not None else [zs(w) for w in ws]
+
+
+def generic_pencil(a0: np.ndarray, a1: np.ndarray) -> Pencil:
+    """``w -> finite z`` with ``(jw I - A0) v = z A1 v`` (size ``m x m``)."""
+    a0 = np.asarray(a0, dtype=float)
+    a1 = np.asarray(a1, dtype=complex)
+    eye = np.eye(a0.shape[0])
+    return Pencil(lambda ws: (1j * ws[:, None, None] * eye - a0, a1))
+
+
+class _RegularConsensus:
+    """The consensus pencil of a regular graph: ``z = (k - mu(w)) / lambda`` for each nonzero eigenvalue
+    ``lambda`` of A (:func:`consensus_pencil`)."""
+
+    def __init__(self, lam: np.ndarray, kval: float, gamma: float):
+        self.lam, self.kval, self.gamma = lam, kval, gamma
+
+    def __call__(self, w: float) -> np.ndarray:
+        return (self.kval - w * w / (1.0 + 1j * self.gamma * w)) / self.lam
+
+    def on_grid(self, ws: np.ndarray) -> list[np.ndarray]:
+        mu = ws * ws / (1.0 + 1j * self.gamma * ws)
+        return list((self.kval - mu[:, None]) / self.lam[None, :])
+
+
+def consensus_pencil(adjacency: np.ndarray, alpha: float, gamma: float) -> Pencil | _RegularConsensus:
     """The same ``z`` for the consensus error system from an ``n x n`` pencil instead of ``2n x 2n``.
 
     ``det(s^2 I + (1 + gamma s)(K - z A)) = 0`` with ``K = D + alpha I`` (Schur complement), so at
@@ -67,22 +121,16 @@ def consensus_pencil(adjacency: np.ndarray, alpha: float, gamma: float) -> Calla
         # frequency instead of an n x n generalised eigenproblem (complete:200 took minutes)
         lam = np.linalg.eigvalsh(adj)
         lam = lam[np.abs(lam) > 1e-12 * max(1.0, float(np.max(np.abs(lam))))]
-        kval = float(degrees[0]) + alpha
-
-        def zs_regular(w: float) -> np.ndarray:
-            return (kval - w * w / (1.0 + 1j * gamma * w)) / lam
-
-        return zs_regular
+        return _RegularConsensus(lam, float(degrees[0]) + alpha, gamma)
     k = np.diag(degrees + alpha)
     eye = np.eye(adj.shape[0])
     adj_c = adj.astype(complex)
 
-    def zs(w: float) -> np.ndarray:
-        mu = w * w / (1.0 + 1j * gamma * w)
-        al, be = scipy.linalg.eig(k - mu * eye, adj_c, right=False, homogeneous_eigvals=True)
-        return _finite(al, be)
+    def matrices(ws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mu = ws * ws / (1.0 + 1j * gamma * ws)
+        return k - mu[:, None, None] * eye, adj_c
 
-    return zs
+    return Pencil(matrices)
 
 
 def _count_inside(z: np.ndarray) -> int:
@@ -112,7 +160,7 @@ def _crossings_from(zs: Callable[[float], np.ndarray], w_max: float, points: int
     # down to 1e-5 rad/s whatever w_max: a stiff lag (a fast actuator) makes w_max large while the loop's
     # crossings stay near its own slow modes (measured: w_max 1e8, crossing at 1.8 rad/s, missed from 1e2 up)
     grid = np.geomspace(min(w_max * 1e-6, 1e-5), w_max, points)
-    zlist = [zs(w) for w in grid]
+    zlist = _on_grid(zs, grid)
     counts = np.array([_count_inside(z) for z in zlist])
     gaps = np.array([np.min(np.abs(np.abs(z) - 1.0)) if z.size else np.inf for z in zlist])
     found: list[tuple[float, complex]] = []
@@ -164,12 +212,17 @@ def exact_margin(a0: np.ndarray, a1: np.ndarray, points: int = 3000, pencil=None
 
     ``0.0`` when ``E = A0 + A1`` is not Hurwitz; ``math.inf`` when no root ever reaches the axis.
     """
+    return first_crossing(a0, a1, points, pencil)[0]
+
+
+def first_crossing(a0: np.ndarray, a1: np.ndarray, points: int = 3000, pencil=None) -> tuple[float, Crossing | None]:
+    """:func:`exact_margin` and the crossing that sets it (None when the margin is 0 or infinite)."""
     a0 = np.asarray(a0, dtype=float)
     a1 = np.asarray(a1, dtype=float)
     if np.max(np.linalg.eigvals(a0 + a1).real) >= 0:
-        return 0.0
+        return 0.0, None
     cr = delay_crossings(a0, a1, points=points, pencil=pencil)
-    return cr[0].tau_s if cr else math.inf
+    return (cr[0].tau_s, cr[0]) if cr else (math.inf, None)
 
 
 def min_crossing_singular_value(a0: np.ndarray, a1: np.ndarray, w_points: int = 400, theta_points: int = 181):
