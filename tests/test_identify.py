@@ -310,6 +310,28 @@ def test_cache_returns_the_same_response_and_is_keyed_by_its_inputs(fake_flights
     assert len(fake_flights) == 6
 
 
+def test_callers_that_ask_for_one_condition_at_once_fly_it_once(fake_flights, monkeypatch):
+    """A sweep's workers (or the suite's) that need the same identification at the same time: one flies, the
+    others wait on the cache's lock and read its result."""
+    import threading
+    import time
+
+    fake = ident_mod.run_identification
+
+    def slow(*args, **kwargs):
+        time.sleep(0.3)  # long enough for every caller to find the cache empty
+        return fake(*args, **kwargs)
+
+    monkeypatch.setattr(ident_mod, "run_identification", slow)
+    results = []
+    callers = [threading.Thread(target=lambda: results.append(identify("aerosonde", 20.0, 300.0))) for _ in range(3)]
+    for c in callers:
+        c.start()
+    for c in callers:
+        c.join()
+    assert len(fake_flights) == 1 and len(results) == 3 and results[0] == results[1] == results[2]
+
+
 def test_cache_key_changes_with_every_input(tmp_path):
     root = tmp_path / "root"
     shutil.copytree(PROJECT_ROOT / "aircraft" / "aerosonde", root / "aircraft" / "aerosonde")

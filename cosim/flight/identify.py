@@ -909,15 +909,26 @@ def identification(aircraft: str, speed_mps: float = 20.0, altitude_m: float = 3
                    flight=None, cache: bool = True, root: Path | None = None,
                    records: bool = True) -> Identification:
     """:func:`run_identification` through the cache (:func:`cache_key`; corrupt or stale files are ignored and
-    rewritten). ``records=False`` accepts a cached response without its records (``records`` then ``{}``)."""
-    key = cache_key(aircraft, speed_mps, altitude_m, fdm_rate_hz, flight, root) if cache else ""
-    if cache:
-        path, npz = _cache_paths(aircraft, float(speed_mps), float(altitude_m), key)
+    rewritten; one process flies a condition while the others that ask for it wait, :class:`filelock.FileLock`).
+    ``records=False`` accepts a cached response without its records (``records`` then ``{}``)."""
+    if not cache:
+        return run_identification(aircraft, speed_mps, altitude_m, fdm_rate_hz=fdm_rate_hz, flight=flight, root=root)
+    from filelock import FileLock
+
+    key = cache_key(aircraft, speed_mps, altitude_m, fdm_rate_hz, flight, root)
+    path, npz = _cache_paths(aircraft, float(speed_mps), float(altitude_m), key)
+    hit = _read_cache(path, npz, key, records)
+    if hit is not None:
+        return hit
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # processes that need the same identification at once (a sweep's workers, the suite's) fly it once: the
+    # others wait for its result instead of flying it again
+    with FileLock(path.with_suffix(".lock")):
         hit = _read_cache(path, npz, key, records)
         if hit is not None:
             return hit
-    ident = run_identification(aircraft, speed_mps, altitude_m, fdm_rate_hz=fdm_rate_hz, flight=flight, root=root)
-    if cache:
+        ident = run_identification(aircraft, speed_mps, altitude_m, fdm_rate_hz=fdm_rate_hz, flight=flight,
+                                   root=root)
         _write_cache(path, npz, key, ident)
     return ident
 

@@ -1,0 +1,24 @@
+"""Test distribution over the xdist workers (``--dist loadgroup`` in pyproject.toml).
+
+Tests go to the workers one by one, so that the long ones spread over every core. Those of a file that has a
+module- or session-scoped fixture of its own (a JSBSim flight, a trim, a campaign) are one group: the fixture
+is built once, on one worker, as with ``--dist loadfile``.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+SHARED_SCOPES = ("module", "package", "session")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__ if item.module is not None else None
+        defs = getattr(item, "_fixtureinfo", None)
+        if module is None or defs is None:
+            continue
+        shared = any(fd.scope in SHARED_SCOPES and fd.func.__module__ == module
+                     for chain in defs.name2fixturedefs.values() for fd in chain)
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(module))
