@@ -132,6 +132,21 @@ def test_a_scan_stopped_by_the_time_budget_is_a_lower_bound():
     assert _margin(block) == (full.value_s, True)
 
 
+def test_the_time_budget_gives_the_same_answer_on_a_busy_machine(monkeypatch):
+    """The budget is spent in predicted seconds: a machine whose clock races (a busy one, as in a parallel
+    test run or a sweep) gets the margin an idle one does, cut at the same delay."""
+    import time
+
+    loop = replace(ideal_loop(parse_topology("complete:3"), 0.2, 0.3, 1.0, 0.0), hold_s=0.05, lags=LAGS,
+                   lead_s=0.1)
+    idle = sampled_margin(loop, budget_s=0.005)
+    assert idle.lower_bound and "time budget" in idle.method  # the budget cuts the scan short
+    clock = iter(range(0, 10**9, 1000))  # 1000 s pass at every look at the clock
+    monkeypatch.setattr(time, "perf_counter", lambda: float(next(clock)))
+    busy = sampled_margin(loop, budget_s=0.005)
+    assert busy.value_s == idle.value_s and busy.lower_bound == idle.lower_bound and busy.method == idle.method
+
+
 #: A cycle of couplings between the along-track and vertical axes (a throttle change moves the aircraft
 #: vertically, a vertical command moves it along track, as identified on the Aerosonde) that lowers the margin
 #: of the LAGS above: with it the held law's margin on lowgain_k3's loop is well below both the axes' own and the

@@ -42,7 +42,6 @@ rate than the control rate (the lifted map would be periodic over several ticks)
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +59,18 @@ BISECTION_TOL_S = 1e-4
 #: Largest lifted map (rows) the scan builds: beyond it the margin found so far is a lower bound (a block of
 #: 100 agents with a second-order lag is 400 states a period; the eigenvalues of 1200 x 1200 take about 1 s).
 MAX_LIFTED_SIZE = 1200
+#: The scan's time budget is spent in predicted seconds, not measured ones, so that the same loop always gets the
+#: same answer whatever the machine's load (a wall-clock deadline made two runs of one scenario disagree when the
+#: machine was busy): eigenvalues of a dense n x n map take EIG_COST_S * (n / 100)^EIG_COST_POWER seconds
+#: (fitted over n = 100 ... 1200, scipy + OpenBLAS, one core of the 2-core CI machine;
+#: benchmarks/lifted_eig_cost.py measures it again).
+EIG_COST_S = 4.7e-3
+EIG_COST_POWER = 2.2
+
+
+def predicted_eig_s(size: int) -> float:
+    """Predicted time (s) of the eigenvalues of a dense ``size x size`` lifted map (:data:`EIG_COST_S`)."""
+    return EIG_COST_S * (size / 100.0) ** EIG_COST_POWER
 
 
 def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
@@ -69,10 +80,10 @@ def sampled_margin(loop: LoopDescription, max_scan_s: float = DEFAULT_SCAN_S,
 
     ``continuous``: the continuous-time law's margin (:func:`cosim.stability.margin.loop_margin`), when known:
     the scan of an axis then stops one period beyond it (sampling adds lag; should the loop still be stable
-    there, the value is the lower bound "at least" that, as at ``max_scan_s``). ``budget_s``: the wall time the
-    scan may take (s, shared equally by the axes; None: no limit); an axis whose share runs out has the lower
-    bound "at least" the largest delay found stable (a fast law makes the lifted map large: the paper's loop at
-    120 Hz took over 10 minutes per axis)."""
+    there, the value is the lower bound "at least" that, as at ``max_scan_s``). ``budget_s``: the time the scan
+    may take (s, predicted by :func:`predicted_eig_s`, shared equally by the axes; None: no limit); an axis whose
+    share runs out has the lower bound "at least" the largest delay found stable (a fast law makes the lifted
+    map large: the paper's loop at 120 Hz took over 10 minutes per axis)."""
     if not _computed(loop):
         return None
     models = {axis: axis_model(loop, axis) for axis in loop.axes}
@@ -93,7 +104,8 @@ def sampled_coupled_margin(loop: LoopDescription, couplings: tuple, max_scan_s: 
     from one axis's held command, through its own lag and dead time, to one axis's acceleration. None where
     :func:`sampled_margin` is not computed, or the loop has no identified lags. ``continuous``: the
     continuous-time law's margin with the same couplings (:func:`cosim.stability.coupled.coupled_margin`); the
-    scan stops one period beyond it. ``budget_s``: the wall time the scan may take (s)."""
+    scan stops one period beyond it. ``budget_s``: the time the scan may take (s, predicted as in
+    :func:`sampled_margin`)."""
     if not _computed(loop) or loop.lags is None:
         return None
     cap = _cap(continuous, "coupled", float(loop.hold_s), max_scan_s)
@@ -122,7 +134,7 @@ def _label(loop: LoopDescription) -> str:
 def _method(timed_out: list[str], budget_s: float | None) -> str:
     method = "spectral radius of the lifted discrete-time loop (cosim.stability.sampled)"
     if timed_out:
-        method += f"; the scan of {', '.join(timed_out)} stopped at the time budget ({budget_s:g} s)"
+        method += f"; the scan of {', '.join(timed_out)} stopped at the time budget ({budget_s:g} s, predicted)"
     return method
 
 
@@ -141,12 +153,14 @@ def _scan_axes(loop: LoopDescription, models: dict, caps: dict[str, float], budg
     share = None if budget_s is None else float(budget_s) / len(models)
     for axis, model in models.items():
         blocks = [_BlockMap(model, sub.k, sub.a, period) for sub in subs]
-        deadline = math.inf if share is None else time.perf_counter() + share
+        spent = [0.0]
 
-        def radius(d: float, blocks=blocks, deadline=deadline) -> float:
-            if max(b.size(d, packets) for b in blocks) > MAX_LIFTED_SIZE:
+        def radius(d: float, blocks=blocks, spent=spent) -> float:
+            sizes = [b.size(d, packets) for b in blocks]
+            if max(sizes) > MAX_LIFTED_SIZE:
                 raise _TooLarge
-            if time.perf_counter() > deadline:
+            spent[0] += sum(predicted_eig_s(n) for n in sizes)
+            if share is not None and spent[0] > share:
                 raise _OutOfTime
             return max(b.spectral_radius(d, packets) for b in blocks)
 
