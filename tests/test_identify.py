@@ -426,13 +426,13 @@ def test_every_axis_is_fitted_in_the_linear_range_and_validates(aerosonde20):
 
 
 @pytest.mark.jsbsim
-@pytest.mark.slow  # about 40 s each (the surface authority flies reversals at four airspeeds)
-@pytest.mark.parametrize("speed", [18.0, 30.0])
-def test_identification_at_the_edges_of_the_speed_range(speed):
-    """Near the speed floor (17.8 m/s) and the top speed (32.3 m/s) the identification flies and fits to the
-    same standard as at 20 m/s. (Its open-loop drift used to trip the formation-divergence monitor there:
-    'diverged at t = 45 s', so `cosim run` at 18 or 30 m/s had no point-mass model.)"""
-    r = ident_mod.run_identification("aerosonde", speed, 300.0).response
+@pytest.mark.slow  # about 40-60 s (the surface authority flies reversals at four airspeeds)
+def test_identification_near_the_speed_floor():
+    """Near the speed floor (17.8 m/s) the identification flies and fits to the same standard as at 20 m/s. (Its
+    open-loop drift used to trip the formation-divergence monitor there and at the top speed: 'diverged at
+    t = 45 s', so `cosim run` at 18 or 30 m/s had no point-mass model.) The whole speed range, the top included,
+    is benchmarks/identify_speed_range.py: one identification more would cost the suite a minute."""
+    r = ident_mod.run_identification("aerosonde", 18.0, 300.0).response
     for name, ax in r.axes.items():
         assert ax.vaf_validation > 0.95, name
         assert 0.8 < ax.gain < 1.2, name
