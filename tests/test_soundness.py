@@ -29,7 +29,7 @@ import pytest
 import scipy.linalg
 
 from cosim.network.topology import Topology
-from cosim.stability import certify_loop, ideal_loop, loop_margin
+from cosim.stability import ideal_loop, loop_margin
 from cosim.stability.criteria import Options, by_name
 
 FAST = Options(budget_s=None, max_delay=False, decay=False)
@@ -60,8 +60,9 @@ def cases(count: int, seed: int):
 
 
 def certified(loop, names=None) -> list[str]:
-    rep = certify_loop(loop, by_name(names), FAST)
-    return rep.certified_by
+    """The criteria that certify ``loop``, each asked directly (what certify_loop adds -- the exact margins, the
+    soundness guard -- is not what is checked here, and the margins are computed independently above)."""
+    return [c.name for c in by_name(names) if c.certify(loop, FAST).certified]
 
 
 def sampled_margin(top: Topology, alpha: float, gamma: float, h: float, m_max: int = 400) -> float:
