@@ -499,13 +499,14 @@ def _main_script_hidden(hide: bool = True) -> Iterator[None]:
         main.__file__ = path
 
 
-def _one_blas_thread() -> None:
-    """A pool worker's BLAS runs one thread: the pool already has a process per core, and their BLAS threads
-    fighting over the cores slowed eigenvalue-heavy work (the certificates' margins) up to 7x (tests/conftest.py)."""
+def _limit_blas_threads(threads: int) -> None:
+    """A pool worker's BLAS runs ``threads`` threads, its share of the cores: with a process per core, BLAS
+    threads fighting over the cores slowed eigenvalue-heavy work (the certificates' margins) up to 7x
+    (tests/conftest.py)."""
     import numpy  # noqa: F401  (threadpoolctl limits the libraries that are loaded)
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)
+    threadpool_limits(threads)
 
 
 class _PoolExecutor:
@@ -523,8 +524,10 @@ class _PoolExecutor:
 
     def _new_pool(self, workers: int | None = None) -> cf.ProcessPoolExecutor:
         method = "forkserver" if sys.platform.startswith("linux") else "spawn"
-        return cf.ProcessPoolExecutor(max_workers=workers or self.slots, mp_context=multiprocessing.get_context(method),
-                                      initializer=_one_blas_thread)
+        workers = workers or self.slots
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+                                      initializer=_limit_blas_threads, initargs=(threads,))
 
     def restart(self, workers: int | None = None) -> None:
         """A fresh pool (after a worker died), with ``workers`` processes (default: as configured)."""

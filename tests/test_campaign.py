@@ -434,3 +434,18 @@ def test_a_metrics_glob_that_matches_nothing_is_reported(tmp_path):
     assert any(c.startswith("ref.") for c in res.table.columns)
     # the table is the one build_table filters row by row with the globs
     pd.testing.assert_frame_equal(res.table, build_table(res.plan, res.records))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pool_workers_share_the_cores_between_their_blas_threads(workers):
+    """A local pool's workers run BLAS on their share of the cores (one each on a 2-core machine with 2
+    workers): BLAS threads fighting over the cores made eigenvalue-heavy work up to 7x slower."""
+    from threadpoolctl import threadpool_info
+
+    pool = campaign._PoolExecutor(workers)
+    try:
+        info = pool.submit(threadpool_info).result(timeout=120)
+    finally:
+        pool.pool.shutdown(wait=True)
+    blas = [lib["num_threads"] for lib in info if lib["user_api"] == "blas"]
+    assert blas and all(t == max(1, (os.cpu_count() or 1) // workers) for t in blas), info
