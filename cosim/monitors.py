@@ -285,7 +285,7 @@ def envelope_events(traj: Trajectory, scenario, model: str, cfg) -> list[Event]:
     if over.any():
         k, i = np.argwhere(over)[0]
         events.append(Event("overspeed", model, float(traj.t[k]), "divergence", (int(i),),
-                            f"{_uav(int(i))} at {speed[k, i]:.1f} m/s, above {limit:.1f} m/s",
+                            _overspeed(int(i), float(speed[k, i]), limit),
                             figures={"speed_mps": float(speed[k, i]), "limit_mps": limit}))
     ceiling = max_altitude_m(scenario, cfg)
     high = np.nan_to_num(-traj.q[..., 2], nan=-np.inf) > ceiling
@@ -295,6 +295,16 @@ def envelope_events(traj: Trajectory, scenario, model: str, cfg) -> list[Event]:
                             f"{_uav(int(i))} at {-traj.q[k, i, 2]:.0f} m, above the ceiling {ceiling:.0f} m",
                             figures={"altitude_m": float(-traj.q[k, i, 2]), "ceiling_m": ceiling}))
     return events
+
+
+def _overspeed(i: int, speed: float, limit: float) -> str:
+    """The overspeed event's message: the first sample over the limit is often within a rounding of it, so the
+    figures get the digits that tell them apart."""
+    digits = 1
+    while digits < 4 and f"{speed:.{digits}f}" == f"{limit:.{digits}f}":
+        digits += 1
+    return (f"{_uav(i)} at {speed:.{digits}f} m/s, above the overspeed limit of {limit:.{digits}f} m/s "
+            "(monitors.max_speed_mps)")
 
 
 def max_speed_mps(scenario, cfg) -> float:
@@ -576,7 +586,7 @@ class Guard:
         if envelope and np.any(speed > self.speed_limit):
             i = int(np.argmax(speed))
             return Event("overspeed", self.model, t, "divergence", (i,),
-                         f"{_uav(i)} at {speed[i]:.1f} m/s, above {self.speed_limit:.1f} m/s",
+                         _overspeed(i, float(speed[i]), self.speed_limit),
                          figures={"speed_mps": float(speed[i]), "limit_mps": self.speed_limit})
         if envelope and np.any(-q[:, 2] > self.ceiling):
             i = int(np.argmax(-q[:, 2]))

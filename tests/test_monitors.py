@@ -228,3 +228,12 @@ def test_a_stopped_flight_is_not_extrapolated_into_a_separation_and_a_stop_is_re
     other = Event("separation", "jsbsim", 5.0, "safety", (1, 2), "stopped")
     assert _without_stopped_episode(episodes, stop) == []
     assert _without_stopped_episode(episodes, other) == episodes
+
+
+def test_an_overspeed_just_past_its_limit_reads_as_past_it():
+    """The first sample over the limit is often within a rounding of it: the message gets the digits that show
+    the speed above the limit ('at 40.7 m/s, above 40.7 m/s' read as a fault of the monitor)."""
+    from cosim.monitors import _overspeed
+
+    assert "at 40.71 m/s, above the overspeed limit of 40.70 m/s" in _overspeed(1, 40.7061, 40.7)
+    assert "at 45.0 m/s, above the overspeed limit of 40.7 m/s" in _overspeed(1, 45.0, 40.7)
