@@ -3,7 +3,8 @@
 Each flight is a full ``cosim run`` without the certificate (:func:`cosim.api.run`): the reference, the
 point-mass model and JSBSim from one initial state and one delay realisation. Per flight it records each
 model's outcome and convergence time, the RMS distance of the point masses and of the reference to JSBSim
-over the window all models flew, and their ratio (issue #9 asks at most a third). The summary gives, over all
+over the window all models flew (summary.json's ``gap`` block; until stop 24 the reference's distance was over
+JSBSim's whole flight, the point masses' over their own), and their ratio (issue #9 asks at most a third). The summary gives, over all
 flights, the mean and median ratio, on how many the point masses' outcome is JSBSim's, and on how many of
 those that converge in both the convergence time is within 25 %.
 
@@ -52,9 +53,11 @@ def fly(name: str, seed: int | None) -> dict:
         out = result.outcomes.get(model)
         row[model] = {"outcome": None if out is None else out.status,
                       "convergence_time_s": (s.get(model) or {}).get("convergence_time_s")}
-    ref, pm = s.get("deviation") or {}, s.get("deviation_pointmass") or {}
-    row["rms_reference_m"], row["rms_pointmass_m"] = ref.get("rms_m"), pm.get("rms_m")
-    row["window_s"] = pm.get("window_s")
+    # over the window every model flew (summary.json's gap block): a model stopped early is not compared with
+    # the other's distance over a longer (or shorter) flight
+    gap = s.get("gap") or {}
+    row["rms_reference_m"], row["rms_pointmass_m"] = gap.get("ideal_to_jsbsim_rms_m"), gap.get("rest_rms_m")
+    row["window_s"] = gap.get("window_s")
     row["ratio"] = (row["rms_pointmass_m"] / row["rms_reference_m"]
                     if row["rms_reference_m"] and row["rms_pointmass_m"] is not None else None)
     return row

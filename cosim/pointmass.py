@@ -546,6 +546,9 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
     wind = MeanWind(sc.environment) if air else None
     wind = None if wind is None or wind.still else wind
     nav = _Navigation(sc, q, p, fdm, steps) if air else None
+    # guidance runs at the control tick and the inner loops hold its targets (bank, lift, thrust) until the next,
+    # as in the JSBSim run: the path-frame command is held. The ideal reference holds the law's NED command.
+    hold = model.envelope is not None
 
     k = 0
     a_next = realised(0)  # at rest
@@ -564,7 +567,10 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 qh, ph = (qm + lead * (pm - p_ref), pm + lead * (acc - u_ref)) if lead > 0 else (qm, pm)
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
-            cmd, flags, limits = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
+            if ctrl[k] or k == 0 or not hold:
+                cmd, flags, limits = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
+            else:  # the command is held; the full-thrust ceiling of the realised acceleration is the current one
+                limits = model.envelope.limits(speed, _load_factor(a_path, t_hat))
             j = out_index[k]
             if j >= 0:
                 rec.sample(j, q, p, u, speed, a_path, flags)
