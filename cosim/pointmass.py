@@ -29,7 +29,10 @@ aircraft adds, and nothing else (issue #9):
   which slows a reversal past the limit to the rate the aircraft achieves, scheduled on airspeed; and the
   identified **couplings** between the axes (:func:`cosim.flight.identify.fit_couplings`: a throttle change
   moves the Aerosonde across track by a third of its along-track acceleration);
-* the law's **sample-and-hold** at ``control.control_rate_hz``, the **lag compensation** of the own state
+* the law's **sample-and-hold** at ``control.control_rate_hz``, and guidance's: it runs at the control tick
+  and its path-frame command is held until the next, as the JSBSim run's inner loops hold guidance's bank,
+  lift and thrust targets (the full-thrust ceiling is the current airspeed's at every step); the **lag
+  compensation** of the own state
   (``flight.lag_compensation_s``, fed with the realised acceleration), and the **same network**: the very
   channel semantics, the same delay realisation (one delay process object) and the same seeded losses and
   fault timeline as the JSBSim run (a :class:`cosim.network.channel.Channel` built the same way and fed at the
@@ -42,8 +45,8 @@ JSBSim run. Not modelled: turbulence, gusts, the inner loops' sensors (see :func
 It is integrated at 120 Hz or a little more (:func:`integration_rate_hz`: the FDM rate divided down, every
 event of the loop on a step): the lag states exactly (zero-order hold of the command over a step, matrix
 exponentials precomputed), the dead time as a whole number of steps, and the kinematics p' = a, q' = p with
-the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs takes about 2.5 s of CPU (14,400 steps
-of Python; 8.3 s at the FDM's 480 Hz).
+the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs takes about 2 s of CPU on the machine of
+stop 22 (14,400 steps of Python), 3.9 s on the twice slower one of stop 24.
 :class:`PointMassModel` says what is modelled; :func:`variants` gives the models that split the gap between
 the ideal reference and JSBSim into the envelope's share, the lag's share and the rest.
 """
