@@ -45,8 +45,8 @@ JSBSim run. Not modelled: turbulence, gusts, the inner loops' sensors (see :func
 It is integrated at 120 Hz or a little more (:func:`integration_rate_hz`: the FDM rate divided down, every
 event of the loop on a step): the lag states exactly (zero-order hold of the command over a step, matrix
 exponentials precomputed), the dead time as a whole number of steps, and the kinematics p' = a, q' = p with
-the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs takes about 2 s of CPU on the machine of
-stop 22 (14,400 steps of Python), 3.9 s on the twice slower one of stop 24.
+the trapezoid rule. Vectorised over agents; a 120 s flight of 3 UAVs (14,400 steps of Python) took 3.9 s at
+stop 24, on a machine twice as slow as the one where it took 2.5 s before guidance was held at the tick.
 :class:`PointMassModel` says what is modelled; :func:`variants` gives the models that split the gap between
 the ideal reference and JSBSim into the envelope's share, the lag's share and the rest.
 """
