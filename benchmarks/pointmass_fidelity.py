@@ -4,9 +4,9 @@ Each flight is a full ``cosim run`` without the certificate (:func:`cosim.api.ru
 point-mass model and JSBSim from one initial state and one delay realisation. Per flight it records each
 model's outcome and convergence time, the RMS distance of the point masses and of the reference to JSBSim
 over the window all models flew (summary.json's ``gap`` block; until stop 24 the reference's distance was over
-JSBSim's whole flight, the point masses' over their own), and their ratio (issue #9 asks at most a third). The summary gives, over all
-flights, the mean and median ratio, on how many the point masses' outcome is JSBSim's, and on how many of
-those that converge in both the convergence time is within 25 %.
+JSBSim's whole flight, the point masses' over their own), and their ratio (issue #9 asks at most a third).
+The summary gives, over all flights, the mean and median ratio, on how many the point masses' outcome is
+JSBSim's, and on how many of those that converge in both the convergence time is within 25 %.
 
 The default set is the one the README reports: every shipped scenario with a JSBSim fleet but
 ``paper_ideal`` (no JSBSim), plus 21 flights of them with other seeds (``DEFAULT_SEEDS``; a seed changes the
