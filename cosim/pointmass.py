@@ -570,10 +570,10 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
                 qh, ph = (qm + lead * (pm - p_ref), pm + lead * (acc - u_ref)) if lead > 0 else (qm, pm)
                 u = law.control(t, qh, ph, view.q, view.p, view.send_time, getattr(view, "active", None),
                                 getattr(view, "adjacency", None))
-            if ctrl[k] or k == 0 or not hold:
+            if ctrl[k] or not hold:  # step 0 is a control tick
                 cmd, flags, limits = guidance_command(u, p, (speed, t_hat, e_chi, e_up), a_path, model.envelope)
             else:  # the command is held; the full-thrust ceiling of the realised acceleration is the current one
-                limits = model.envelope.limits(speed, _load_factor(a_path, t_hat))
+                limits = flown_limits(model.envelope, speed, a_path, t_hat)
             j = out_index[k]
             if j >= 0:
                 rec.sample(j, q, p, u, speed, a_path, flags)
@@ -644,6 +644,13 @@ class _Realised:
         return a if self.disturbance is None else a + self.disturbance[k]
 
 
+def flown_limits(envelope: PointMassEnvelope | None, speed: np.ndarray, a_path: np.ndarray, t_hat: np.ndarray
+                 ) -> FlownLimits | None:
+    """The limits flown at ``speed`` ``(n,)`` with the load factor of the realised path accelerations ``a_path``
+    ``(n, 3)`` (:meth:`PointMassEnvelope.limits`); None without an envelope."""
+    return None if envelope is None else envelope.limits(speed, _load_factor(a_path, t_hat))
+
+
 def guidance_command(u: np.ndarray, p: np.ndarray, frame: tuple, a_path: np.ndarray,
                      envelope: PointMassEnvelope | None) -> tuple[np.ndarray, np.ndarray, FlownLimits | None]:
     """Guidance's limits on the law's NED command ``u`` ``(n, 3)``: step 0 (the level box along the ground track
@@ -652,7 +659,7 @@ def guidance_command(u: np.ndarray, p: np.ndarray, frame: tuple, a_path: np.ndar
     path-frame command ``(n, 3)``, the ``(n, 4)`` flags (along, cross, vertical, speed) and the limits flown
     (None without an envelope)."""
     speed, t_hat, e_chi, e_up = frame
-    lim = None if envelope is None else envelope.limits(speed, _load_factor(a_path, t_hat))
+    lim = flown_limits(envelope, speed, a_path, t_hat)
     boxed, level_flags, stop = clip_level(u, p, speed, envelope, lim)
     cmd, flags = clip_to_envelope(_path(boxed, t_hat, e_chi, e_up), speed, -t_hat[:, 2], envelope, stop, lim)
     flags[:, :3] |= level_flags

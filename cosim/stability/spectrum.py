@@ -101,7 +101,7 @@ class _RegularConsensus:
         self.lam, self.kval, self.gamma = lam, kval, gamma
 
     def __call__(self, w: float) -> np.ndarray:
-        return (self.kval - w * w / (1.0 + 1j * self.gamma * w)) / self.lam
+        return self.on_grid(np.array([float(w)]))[0]
 
     def on_grid(self, ws: np.ndarray) -> list[np.ndarray]:
         mu = ws * ws / (1.0 + 1j * self.gamma * ws)
