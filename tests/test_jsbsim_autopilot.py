@@ -118,3 +118,51 @@ def test_drag_polar_and_thrust_map_against_the_fdm_in_a_turn():
     thr = tmap.throttle_for(np.array([st.thrust_n]), np.array([axial]))[0]
     assert thr == pytest.approx(f["fcs/throttle-pos-norm"], abs=0.01)
     ac.close()
+
+
+def _speed_loop_flight(turbulence: str, frames: int, seed: int = 5):
+    """One Aerosonde of paper_tracking (trimmed and engaged as the coordinator does), ``turbulence`` (a MIL-F-8785C
+    class), flown ``frames`` FDM steps at 480 Hz: 1 m/s^2 of airspeed rate asked from 1 s to 3 s, then none. Per
+    frame: the true airspeed (m/s), the speed loop's airspeed rate (m/s^2) and the throttle command."""
+    from cosim.coordinator import prepare
+    from cosim.scenario import load_scenario
+
+    sc = load_scenario(PROJECT_ROOT / "scenarios" / "paper_tracking.toml",
+                       {"seed": seed, "flight.workers": 1, "environment": {"turbulence": turbulence}})
+    setup = prepare(sc)
+    try:
+        fdm = setup.aircraft[0].fdm
+        rows = np.empty((frames, 3))
+        for k in range(frames):
+            if k in (480, 1440):
+                fdm["ap/target/airspeed-rate-mps2"] = 1.0 if k == 480 else 0.0
+            setup.fleet.advance(1)
+            rows[k] = (fdm["velocities/vt-fps"] * 0.3048, fdm["ap/airspeed-rate-mps2"], fdm["fcs/throttle-cmd-norm"])
+    finally:
+        setup.close()
+    return rows
+
+
+def test_the_speed_loops_airspeed_rate_is_the_true_rate_in_still_air():
+    """The complementary filter's rate (accelerometers along the air path less g sin(gamma), plus the pitot's
+    correction) against the true airspeed differenced frame by frame, through a 1 m/s^2 speed change: a wrong
+    sign or axis in the specific force or the path angle would leave it g sin(alpha) ~ 1 m/s^2 off."""
+    rows = _speed_loop_flight("none", 2400)
+    true_rate = np.gradient(rows[:, 0], 1.0 / 480.0)
+    assert rows[480:1440, 1].mean() > 0.5  # the speed change happened
+    assert np.sqrt(np.mean((rows[10:-10, 1] - true_rate[10:-10]) ** 2)) < 0.01
+
+
+def test_turbulence_does_not_drive_the_throttle_from_stop_to_stop():
+    """In moderate turbulence the pitot's airspeed, differenced over one 480 Hz frame, has ~10 m/s^2 of rate: a
+    speed loop closed on it drove the throttle from stop to stop (paper_wind: at a stop 43-48 % of the time, the
+    realised thrust 20 N below guidance's). Through the complementary filter, turbulence reaches the rate
+    scaled by the crossover (1 rad/s) times the gust's part above it: straight flight, 10 s after the speed
+    change, the throttle never reaches a stop and moves by less than 0.1 RMS."""
+    rows = _speed_loop_flight("moderate", 6240)
+    raw_rate = np.diff(rows[:, 0]) * 480.0
+    assert raw_rate[1440:].std() > 3.0  # the turbulence is there, and differencing would amplify it
+    throttle = rows[1440:, 2]
+    assert 0.0 < throttle.min() and throttle.max() < 1.0
+    assert throttle.std() < 0.1
+    assert rows[1440:, 1].std() < 1.0

@@ -11,7 +11,10 @@ the speed loop, which closes on the measured airspeed rate instead of the FDM's 
 * sideslip -> rudder, PI + yaw damper on r - r_turn + adverse-yaw feedforward;
 * airspeed rate -> throttle: a throttle feedforward (from the measured thrust map, written by the caller)
   plus a PI on the airspeed-rate error; the integral of that error is a speed error, so the loop holds the
-  speed profile the commanded rate integrates to.
+  speed profile the commanded rate integrates to. The airspeed rate is a complementary filter's: the
+  accelerometers' specific force along the air path less g sin(gamma_air) above its crossover
+  (``ap/cfg/airspeed-filter-radps``, 1 rad/s), the pitot's airspeed below it; gusts and pitot noise reach it
+  scaled by the crossover instead of divided by the frame.
 
 Interface (all properties, SI units and radians):
 
@@ -51,10 +54,12 @@ GAINS = {
     "max_bank_rad": 0.6108652381980153, "max_cl_cmd": 1.1, "min_cl_cmd": -0.3, "integrator_limit": 0.5,
 }
 CFG = {"aileron-trim-norm": 0.0, "rudder-trim-norm": 0.0, "elevator-offset-norm": 0.0,
-       "design-qbar-pa": 238.0, "wing-area-m2": 0.55, "mass-kg": 11.0}
+       "design-qbar-pa": 238.0, "wing-area-m2": 0.55, "mass-kg": 11.0,
+       # the airspeed-rate filter's crossover (rad/s): turbulence and pitot noise reach the rate scaled by it
+       "airspeed-filter-radps": 1.0}
 TARGETS = {"bank-rad": 0.0, "normal-force-n": 0.0, "airspeed-rate-mps2": 0.0, "throttle-ff-norm": 0.0,
            "full-throttle": 0.0}
-STATES = ("i-mu", "i-cl", "i-beta", "i-vdot", "airspeed-prev-mps")
+STATES = ("i-mu", "i-cl", "i-beta", "i-vdot", "airspeed-est-mps")
 
 
 def fx(e) -> str:
@@ -154,13 +159,30 @@ def channels() -> list[tuple[str, list[str]]]:
                  note="wind-axis bank mu (rad), right wing down positive"),
         function(r_turn, ("quotient", ("product", G0, ("sin", mu), ("cos", th)), v1),
                  note="yaw rate of a coordinated turn at the current bank (rad/s)"),
+        function("ap/sin-gamma-air", ("difference", ("product", ("cos", a), ("cos", b), ("sin", th)),
+                                      ("product", ("cos", th), ("sum", ("product", ("sin", b), ("sin", phi)),
+                                                                 ("product", ("sin", a), ("cos", b),
+                                                                  ("cos", phi))))),
+                 note="sine of the air-relative flight path angle"),
         function("ap/normal-force-n", ("product", "ap/cfg/mass-kg", G0,
                                        ("sum", ("product", "ap/in/nz", ("cos", a)),
                                         ("product", "ap/in/nx", ("sin", a)))),
                  note="accelerometers: L + T sin(alpha) (N)"),
-        function("ap/airspeed-rate-mps2", ("quotient", ("difference", v, "ap/state/airspeed-prev-mps"), dt),
-                 note="measured airspeed differenced over one frame (m/s^2)"),
-        function("ap/state/airspeed-prev-mps", v),
+        # the airspeed rate of a complementary filter (as TECS's): the accelerometers' rate along the air path
+        # above the crossover, the pitot's below it. Differenced over one 480 Hz frame, the pitot's airspeed
+        # carried the turbulence's every step: 12 m/s^2 of rate in moderate turbulence, which drove the
+        # throttle from stop to stop and left the realised thrust 20 N below guidance's (paper_wind).
+        function("ap/airspeed-rate-mps2", ("sum", ("product", G0, ("cos", b), ("difference",
+                                                    ("product", "ap/in/nx", ("cos", a)),
+                                                    ("product", "ap/in/nz", ("sin", a)))),
+                                           ("product", -G0, "ap/sin-gamma-air"),
+                                           ("product", "ap/cfg/airspeed-filter-radps",
+                                            ("difference", v, "ap/state/airspeed-est-mps"))),
+                 note="airspeed rate (m/s^2): specific force along the air path less g sin(gamma), "
+                      "plus the crossover times the pitot's correction"),
+        function("ap/state/airspeed-est-mps", ("sum", "ap/state/airspeed-est-mps",
+                                               ("product", "ap/airspeed-rate-mps2", dt)),
+                 note="the filter's airspeed (m/s)"),
     ]
     e_mu, ail_u = "ap/roll/error-rad", "ap/roll/aileron-unclipped"
     mb = g("max_bank_rad")

@@ -261,7 +261,7 @@ class JsbsimAutopilot:
         fdm["ap/cfg/mass-kg"] = tr.mass_kg
         for name in STATE_PROPERTIES:
             fdm[name] = 0.0
-        fdm["ap/state/airspeed-prev-mps"] = fdm["velocities/vt-fps"] * FT
+        fdm["ap/state/airspeed-est-mps"] = fdm["velocities/vt-fps"] * FT
         for name, value in zip(TARGET_PROPERTIES, (0.0, tr.normal_force_n, 0.0, tr.throttle, 0.0), strict=True):
             fdm[name] = value
         fdm["ap/engaged"] = 1

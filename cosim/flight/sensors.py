@@ -88,7 +88,7 @@ class InnerSensors:
         JsbsimAutopilot._evaluate_fcs_only(fdm)
         for name in _AP_STATES:
             fdm[name] = 0.0
-        fdm["ap/state/airspeed-prev-mps"] = fdm["ap/in/airspeed-mps"]
+        fdm["ap/state/airspeed-est-mps"] = fdm["ap/in/airspeed-mps"]
 
 
 def inner_sensor_specs(scenario) -> list[InnerSensors | None]:

@@ -12,7 +12,10 @@ the speed loop, which closes on the measured airspeed rate instead of the FDM's 
 * sideslip -> rudder, PI + yaw damper on r - r_turn + adverse-yaw feedforward;
 * airspeed rate -> throttle: a throttle feedforward (from the measured thrust map, written by the caller)
   plus a PI on the airspeed-rate error; the integral of that error is a speed error, so the loop holds the
-  speed profile the commanded rate integrates to.
+  speed profile the commanded rate integrates to. The airspeed rate is a complementary filter's: the
+  accelerometers' specific force along the air path less g sin(gamma_air) above its crossover
+  (ap/cfg/airspeed-filter-radps, 1 rad/s), the pitot's airspeed below it; gusts and pitot noise reach it
+  scaled by the crossover instead of divided by the frame.
 
 Interface (all properties, SI units and radians):
 
@@ -59,6 +62,7 @@ Interface (all properties, SI units and radians):
   <property value="238.0">ap/cfg/design-qbar-pa</property>
   <property value="0.55">ap/cfg/wing-area-m2</property>
   <property value="11.0">ap/cfg/mass-kg</property>
+  <property value="1.0">ap/cfg/airspeed-filter-radps</property>
   <property value="0.0">ap/target/bank-rad</property>
   <property value="0.0">ap/target/normal-force-n</property>
   <property value="0.0">ap/target/airspeed-rate-mps2</property>
@@ -68,7 +72,7 @@ Interface (all properties, SI units and radians):
   <property value="0.0">ap/state/i-cl</property>
   <property value="0.0">ap/state/i-beta</property>
   <property value="0.0">ap/state/i-vdot</property>
-  <property value="0.0">ap/state/airspeed-prev-mps</property>
+  <property value="0.0">ap/state/airspeed-est-mps</property>
   <property value="0">ap/sensors/enabled</property>
   <property value="0.0">ap/zero</property>
   <property value="0.0">ap/sensor/airspeed-mps/noise-std</property>
@@ -184,16 +188,21 @@ Interface (all properties, SI units and radians):
       <!-- yaw rate of a coordinated turn at the current bank (rad/s) -->
       <function><quotient><product><value>9.80665</value><sin><property>ap/bank-rad</property></sin><cos><property>ap/in/theta-rad</property></cos></product><max><property>ap/in/airspeed-mps</property><value>1.0</value></max></quotient></function>
     </fcs_function>
+    <fcs_function name="ap/sin-gamma-air">
+      <!-- sine of the air-relative flight path angle -->
+      <function><difference><product><cos><property>ap/in/alpha-rad</property></cos><cos><property>ap/in/beta-rad</property></cos><sin><property>ap/in/theta-rad</property></sin></product><product><cos><property>ap/in/theta-rad</property></cos><sum><product><sin><property>ap/in/beta-rad</property></sin><sin><property>ap/in/phi-rad</property></sin></product><product><sin><property>ap/in/alpha-rad</property></sin><cos><property>ap/in/beta-rad</property></cos><cos><property>ap/in/phi-rad</property></cos></product></sum></product></difference></function>
+    </fcs_function>
     <fcs_function name="ap/normal-force-n">
       <!-- accelerometers: L + T sin(alpha) (N) -->
       <function><product><property>ap/cfg/mass-kg</property><value>9.80665</value><sum><product><property>ap/in/nz</property><cos><property>ap/in/alpha-rad</property></cos></product><product><property>ap/in/nx</property><sin><property>ap/in/alpha-rad</property></sin></product></sum></product></function>
     </fcs_function>
     <fcs_function name="ap/airspeed-rate-mps2">
-      <!-- measured airspeed differenced over one frame (m/s^2) -->
-      <function><quotient><difference><property>ap/in/airspeed-mps</property><property>ap/state/airspeed-prev-mps</property></difference><property>simulation/dt</property></quotient></function>
+      <!-- airspeed rate (m/s^2): specific force along the air path less g sin(gamma), plus the crossover times the pitot's correction -->
+      <function><sum><product><value>9.80665</value><cos><property>ap/in/beta-rad</property></cos><difference><product><property>ap/in/nx</property><cos><property>ap/in/alpha-rad</property></cos></product><product><property>ap/in/nz</property><sin><property>ap/in/alpha-rad</property></sin></product></difference></product><product><value>-9.80665</value><property>ap/sin-gamma-air</property></product><product><property>ap/cfg/airspeed-filter-radps</property><difference><property>ap/in/airspeed-mps</property><property>ap/state/airspeed-est-mps</property></difference></product></sum></function>
     </fcs_function>
-    <fcs_function name="ap/state/airspeed-prev-mps">
-      <function><property>ap/in/airspeed-mps</property></function>
+    <fcs_function name="ap/state/airspeed-est-mps">
+      <!-- the filter's airspeed (m/s) -->
+      <function><sum><property>ap/state/airspeed-est-mps</property><product><property>ap/airspeed-rate-mps2</property><property>simulation/dt</property></product></sum></function>
     </fcs_function>
   </channel>
   <channel name="AP roll" execute="ap/engaged">
