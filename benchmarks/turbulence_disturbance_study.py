@@ -5,7 +5,9 @@ carried turbulence the simplest honest way, as an equivalent acceleration distur
 
 1. **Measure.** One aircraft flies straight and level through the scenario's turbulence for ``--measure-s``
    seconds with no command (the real guidance, autopilot and airframe; :class:`cosim.flight.excitation.Condition`),
-   once per ``--measure-seeds``. Its realised path-frame acceleration is the disturbance; each axis is fitted by a
+   once per ``--measure-seeds`` (120 s by default: with no command nothing holds the speed once an updraft has
+   closed the throttle, and over 300 s moderate turbulence took seed 1 past the 40 m/s overspeed limit at 282 s).
+   Its realised path-frame acceleration is the disturbance; each axis is fitted by a
    first-order Gauss-Markov process: its standard deviation and its 1/e correlation time.
 2. **Fly.** The scenario flies once in JSBSim; the point masses then fly from JSBSim's trimmed start, with its
    delay realisation, once per ``--noise-seeds``, with that Gauss-Markov disturbance added to their realised
@@ -20,7 +22,7 @@ formation-error RMS per NED axis after ``--late-s`` and the share of that time a
 share of flights that settled per model.
 
 Usage: ``python benchmarks/turbulence_disturbance_study.py [--scenario scenarios/paper_wind.toml]
-[--scenario-seeds 1 2 3] [--measure-s 300] [--measure-seeds 1 2] [--noise-seeds 1 2 3 7] [--late-s 60]``.
+[--scenario-seeds 1 2 3] [--measure-s 120] [--measure-seeds 1 2] [--noise-seeds 1 2 3 7] [--late-s 60]``.
 About 2 minutes a scenario seed.
 """
 
@@ -142,7 +144,7 @@ def main() -> None:
     ap.add_argument("--scenario", type=Path, default=PROJECT_ROOT / "scenarios" / "paper_wind.toml")
     ap.add_argument("--scenario-seeds", type=int, nargs="+", default=None,
                     help="fly the scenario with each of these seeds (default: its own)")
-    ap.add_argument("--measure-s", type=float, default=300.0)
+    ap.add_argument("--measure-s", type=float, default=120.0)
     ap.add_argument("--measure-seeds", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--noise-seeds", type=int, nargs="+", default=[1, 2, 3, 7])
     ap.add_argument("--late-s", type=float, default=60.0)
