@@ -120,15 +120,18 @@ def test_drag_polar_and_thrust_map_against_the_fdm_in_a_turn():
     ac.close()
 
 
-def _speed_loop_flight(turbulence: str, frames: int, seed: int = 5):
+def _speed_loop_flight(turbulence: str, frames: int, seed: int = 5, sensors: dict | None = None):
     """One Aerosonde of paper_tracking (trimmed and engaged as the coordinator does), ``turbulence`` (a MIL-F-8785C
-    class), flown ``frames`` FDM steps at 480 Hz: 1 m/s^2 of airspeed rate asked from 1 s to 3 s, then none. Per
-    frame: the true airspeed (m/s), the speed loop's airspeed rate (m/s^2) and the throttle command."""
+    class) and ``sensors`` (a ``[sensors]`` table), flown ``frames`` FDM steps at 480 Hz: 1 m/s^2 of airspeed rate
+    asked from 1 s to 3 s, then none. Per frame: the true airspeed (m/s), the speed loop's airspeed rate (m/s^2)
+    and the throttle command."""
     from cosim.coordinator import prepare
     from cosim.scenario import load_scenario
 
-    sc = load_scenario(PROJECT_ROOT / "scenarios" / "paper_tracking.toml",
-                       {"seed": seed, "flight.workers": 1, "environment": {"turbulence": turbulence}})
+    over = {"seed": seed, "flight.workers": 1, "environment": {"turbulence": turbulence}}
+    if sensors:
+        over["sensors"] = sensors
+    sc = load_scenario(PROJECT_ROOT / "scenarios" / "paper_tracking.toml", over)
     setup = prepare(sc)
     try:
         fdm = setup.aircraft[0].fdm
@@ -166,3 +169,14 @@ def test_turbulence_does_not_drive_the_throttle_from_stop_to_stop():
     assert 0.0 < throttle.min() and throttle.max() < 1.0
     assert throttle.std() < 0.1
     assert rows[1440:, 1].std() < 1.0
+
+
+def test_pitot_noise_does_not_drive_the_throttle_from_stop_to_stop():
+    """0.3 m/s of white pitot noise per frame, differenced over a 480 Hz frame, is 200 m/s^2 of rate: the old
+    loop held the throttle at a stop 94 % of the time. Through the filter the noise reaches the rate scaled by
+    the crossover (0.3 m/s^2): in straight flight the throttle never reaches a stop and moves by less than 0.05
+    RMS."""
+    rows = _speed_loop_flight("none", 4800, sensors={"airspeed": {"noise_std": 0.3}})
+    throttle = rows[1440:, 2]
+    assert 0.0 < throttle.min() and throttle.max() < 1.0
+    assert throttle.std() < 0.05
