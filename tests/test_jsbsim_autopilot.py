@@ -9,7 +9,7 @@ differences are the implementations' own:
   (5 % of the 30 deg step), about two FDM steps of the response's steepest slope (100 deg/s);
 * the lift loop feeds back the accelerometers' normal force L + T sin(alpha) instead of the FDM's lift
   (the command includes T sin(alpha)): within 0.02 g;
-* the speed loop closes on the measured airspeed rate with a thrust-map feedforward and a drag polar
+* the speed loop closes on a complementary filter's airspeed rate with a thrust-map feedforward and a drag polar
   instead of the FDM's thrust and drag, and its integral remembers the commanded speed change: within
   0.2 m/s of the Python loop on a 1 m/s change, and the speed it settles at is the commanded one.
 """

@@ -26,7 +26,9 @@ conditional integration (anti-windup) and output limits:
   + k_ari (da - da0) + k_pr p], a yaw damper on the yaw rate in excess of the coordinated turn's
   r_turn = g sin(mu) cos(theta) / V, and feedforward cancelling the adverse yaw of aileron and roll rate.
 * speed. JSBSim system, airspeed rate -> throttle: dt = dt_ff + kp_vdot e_Vdot + ki_vdot int(e_Vdot) with
-  the measured airspeed differenced over one frame; dt_ff is the throttle that gives the commanded thrust
+  e_Vdot the error of a complementary filter's airspeed rate (the accelerometers' specific force along the air
+  path less g sin(gamma_air) above 1 rad/s, the pitot below: turbulence and pitot noise do not reach the
+  throttle divided by the frame); dt_ff is the throttle that gives the commanded thrust
   in the measured thrust map (:func:`cosim.flight.performance.thrust_map`), and int(e_Vdot) is a speed
   error. Python reference, thrust -> throttle: dt = dt0 + k_tff (T_c - T0) + kp_t e_T + ki_t int(e_T).
 

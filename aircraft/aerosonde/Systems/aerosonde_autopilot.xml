@@ -4,7 +4,7 @@
 Run python aircraft/aerosonde/generate_autopilot.py (generate_model.py runs it too). The loops are
 the ones of the project's Python reference autopilot (cosim/flight/autopilot.py: same structure, same
 gains, the same conditional-integration anti-windup and integrator limits, operation for operation), except
-the speed loop, which closes on the measured airspeed rate instead of the FDM's propeller thrust:
+the speed loop, which closes on a filtered airspeed rate instead of the FDM's propeller thrust:
 
 * bank (wind-axis mu) -> aileron, PI + roll-rate damping + steady-turn feedforward;
 * normal force -> elevator, PI on the CL error + pitch-rate damping + static Cm = 0 feedforward; the
