@@ -235,7 +235,8 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     try:
         return SweepSpec.model_validate(data)
     except ValidationError as exc:
-        raise InputError("sweep", str(path), format_validation_error(exc, "sweep file", "cosim/campaign.py")) from None
+        raise InputError("sweep", str(path), format_validation_error(exc, "sweep file", "cosim/campaign.py",
+                                                                      model=SweepSpec)) from None
 
 
 def _expand_part(part: SweepPart, source: str) -> list[tuple[str | None, dict[str, Any]]]:

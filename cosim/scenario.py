@@ -1002,12 +1002,14 @@ def check_run_memory(sc: Scenario, adjacency: np.ndarray) -> None:
     check_memory(field, value, sum(parts.values()), what)
 
 
-def format_validation_error(exc: ValidationError, source: str = "scenario", keys_doc: str = "cosim/scenario.py") -> str:
+def format_validation_error(exc: ValidationError, source: str = "scenario", keys_doc: str = "cosim/scenario.py",
+                            model: type[BaseModel] | None = None) -> str:
     """Every problem on one line, ``"; "``-separated: field path, what is allowed, value received.
 
     One line because a terminal, a log and a CI summary all show one line well; the field paths are
-    dotted (``delay.max_rate``) as in the file. Unknown keys are listed together, with ``keys_doc``, the
-    module that documents the allowed ones.
+    dotted (``delay.max_rate``) as in the file. Unknown keys are listed together, with the keys their section
+    allows (when ``model``, the validated model class, is given) and ``keys_doc``, the module that documents
+    them.
     """
     problems, unknown = [], []
     for err in exc.errors():
@@ -1022,10 +1024,43 @@ def format_validation_error(exc: ValidationError, source: str = "scenario", keys
         named = not loc or msg.startswith((f"{loc}.", f"{loc}:"))
         problems.append(f"{msg}{shown}" if named else f"{loc}: {msg}{shown}")
     if unknown:
+        sections = {}  # section -> its allowed keys, in the order the unknown keys name them
+        for loc in unknown:
+            keys = _section_keys(model, loc)
+            if keys:
+                section = loc.rpartition(".")[0]
+                sections[f"[{section}]" if section else "the top level"] = keys
+        where = "".join(f"; {name} allows {', '.join(keys)}" for name, keys in sections.items())
         problems.insert(0, f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} (check the "
-                           f"spelling; {keys_doc} documents the allowed keys)")
+                           f"spelling{where}; {keys_doc} documents the allowed keys)")
     count = f"{len(problems)} problems: " if len(problems) > 1 else ""
     return f"{source}: {count}" + "; ".join(problems)
+
+
+def _section_keys(model: type[BaseModel] | None, dotted: str) -> list[str]:
+    """The keys allowed beside the unknown key ``dotted`` (its section's fields), or [] when the section's model
+    cannot be followed (a union of several models)."""
+    for part in dotted.split(".")[:-1]:
+        if model is None:
+            return []
+        if part.isdigit():  # an index into a list of sections: the list's element model, resolved already
+            continue
+        info = model.model_fields.get(part)
+        if info is None:
+            return []
+        candidates = [t for t in _flat_types(info.annotation) if isinstance(t, type) and issubclass(t, BaseModel)]
+        model = candidates[0] if len(candidates) == 1 else None
+    return sorted(model.model_fields) if model is not None else []
+
+
+def _flat_types(annotation: Any) -> list[Any]:
+    """The classes inside an annotation (``X | None``, ``list[X]``, ``Annotated[X, ...]``)."""
+    import typing
+
+    args = typing.get_args(annotation)
+    if not args:
+        return [annotation]
+    return [t for a in args for t in _flat_types(a)]
 
 
 def _short(value: Any, limit: int = 200) -> str:
@@ -1046,7 +1081,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(format_validation_error(exc, source)) from None
+        raise ScenarioError(format_validation_error(exc, source, model=Scenario)) from None
     except InputError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
 

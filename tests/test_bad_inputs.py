@@ -290,6 +290,19 @@ def test_bad_scenario(refused, tmp_path, base, changes, expect):
     refused(["run", str(f), "--out", "{out}", "--no-progress", "--no-report"], expect)
 
 
+def test_an_unknown_key_lists_the_keys_its_section_allows(refused, tmp_path):
+    """A misspelt key in a nested section and one in a list of sections: the message names each, and lists the
+    keys of its own section (the GNSS section's position_noise_m, a gust's amplitude_ned_mps), not another's."""
+    f = tmp_path / "scenario.toml"
+    f.write_text(scenario_text(REFERENCE, {"sensors": {"gnss": {"noise_std_m": 1.0}}}))
+    line = refused(["run", str(f), "--out", "{out}", "--no-progress", "--no-report"], "sensors.gnss.noise_std_m")
+    assert "[sensors.gnss] allows" in line and "position_noise_m" in line and "amplitude_ned_mps" not in line
+    f.write_text(scenario_text(REFERENCE, {"environment": {"gusts": [
+        {"time_s": 1.0, "duration_s": 1.0, "amplitude_ned_mps": [0.0, 0.0, 1.0], "ampl": 2.0}]}}))
+    line = refused(["run", str(f), "--out", "{out}", "--no-progress", "--no-report"], "environment.gusts.0.ampl")
+    assert "[environment.gusts.0] allows" in line and "amplitude_ned_mps" in line and "position_noise_m" not in line
+
+
 def _write(path: Path, data: bytes | str) -> Path:
     if isinstance(data, bytes):
         path.write_bytes(data)
