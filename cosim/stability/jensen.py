@@ -56,6 +56,11 @@ of size m(m+1)/2 in its KKT system: one solve costs about m^4.4 (measured: m = 6
   and rate-bounded), verified certificates beyond agent_block's d* (d = 0.10 s where agent_block's d* is
   0.077 s). Its accuracy (1e-6) limits it near d*, where the verification then fails: no false certificate.
 
+Reuse: a d* bisection solves one structure at many delay bounds. :func:`solve_jensen` keeps the problems it
+builds (:data:`PROBLEM_CACHE_SIZE`, keyed by everything but the delays) with the delay scalars of Phi (h,
+h^2, h_max - h_min and its square) as cvxpy parameters, so cvxpy compiles each structure once (DPP); with a
+decay rate the vertices scale by e^{lambda h} and nothing is kept (``benchmarks/bench_dstar_reuse.py``).
+
 A structured certificate is a particular certificate of the same dynamics: :func:`solve_jensen` returns the
 full-size matrices (zero off the blocks) with the output-reduced system they certify, and the same
 :func:`~cosim.stability.verify.verify_jensen` checks them (the Schur border is not used by the check).
@@ -71,11 +76,14 @@ spectrum); it is the budget's last resort, not a substitute for the full LMI.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import time
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -182,8 +190,24 @@ def _vertex_systems(system: DelaySystem, decay_rate: float):
         yield a, list(combo)
 
 
+def _delay_scalars(system: DelaySystem) -> dict[int, dict[str, float]]:
+    """Per channel the delay scalars Phi uses: ``h0`` (the constant delay, or h_min) and ``h0sq``; ``delta`` =
+    h_max - h_min and ``deltasq`` (only those the channel has)."""
+    out = {}
+    for k, ch in enumerate(system.channels):
+        sc = {}
+        if ch.h_min > 0 or ch.constant:
+            h0 = ch.h_max if ch.constant else ch.h_min
+            sc.update(h0=h0, h0sq=h0 * h0)
+        if not ch.constant:
+            delta = ch.h_max - ch.h_min
+            sc.update(delta=delta, deltasq=delta * delta)
+        out[k] = sc
+    return out
+
+
 def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.ndarray], v: dict,
-                schur: bool = False, inputs: tuple = (), extra: tuple = ()):
+                schur: bool = False, inputs: tuple = (), extra: tuple = (), scalars: dict | None = None):
     """Phi (a cvxpy block matrix) at one vertex.
 
     With ``schur`` every term ``h^2 y'' R y'`` is moved into a border by Schur's complement,
@@ -191,9 +215,12 @@ def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.nd
     linear in R and keeps the sparsity of ``G`` (x' = G zeta), where the term itself couples every pair of an
     agent's neighbours (two hops). ``inputs``: further ``(block, matrix)`` terms of x' on blocks that the
     caller added to ``lay`` (the dead zone of :mod:`cosim.stability.saturation`); ``extra``: further
-    ``(i, j, expression)`` terms of Phi.
+    ``(i, j, expression)`` terms of Phi; ``scalars``: :func:`_delay_scalars`, whose values may be cvxpy
+    parameters (a problem reused at other delay bounds); by default the system's.
     """
     import cvxpy as cp
+
+    scalars = _delay_scalars(system) if scalars is None else scalars
 
     acc: dict[tuple[int, int], object] = {}
     border: list[tuple[float, object, list[tuple[int, np.ndarray]]]] = []
@@ -222,27 +249,26 @@ def _phi_blocks(system: DelaySystem, lay: _Layout, a: np.ndarray, bs: list[np.nd
         now = [(0, c)]
         ydot = [(b, c @ gb) for b, gb in g]
         lo = now if ch.h_min == 0 else [(lay.fixed_of[(k, ch.h_min)], eye)]
+        sc = scalars[k]
         if ch.h_min > 0 or ch.constant:
-            h0 = ch.h_max if ch.constant else ch.h_min
             end0 = lo if not ch.constant else [(lay.fixed_of[(k, ch.h_max)], eye)]
             quad(now, v[f"S0_{k}"])
             quad(end0, v[f"S0_{k}"], sign=-1.0)
             if schur:
-                border.append((h0, v[f"R0_{k}"], ydot))
+                border.append((sc["h0"], v[f"R0_{k}"], ydot))
             else:
-                quad(ydot, h0 * h0 * v[f"R0_{k}"])
+                quad(ydot, sc["h0sq"] * v[f"R0_{k}"])
             diff = now + [(b, -m) for b, m in end0]
             quad(diff, v[f"R0_{k}"], sign=-1.0)
         if not ch.constant:
             hi = [(lay.fixed_of[(k, ch.h_max)], eye)]
             var = [(lay.index[("var", k)], eye)]
-            delta = ch.h_max - ch.h_min
             quad(lo, v[f"S1_{k}"])
             quad(hi, v[f"S1_{k}"], sign=-1.0)
             if schur:
-                border.append((delta, v[f"R1_{k}"], ydot))
+                border.append((sc["delta"], v[f"R1_{k}"], ydot))
             else:
-                quad(ydot, delta * delta * v[f"R1_{k}"])
+                quad(ydot, sc["deltasq"] * v[f"R1_{k}"])
             w1 = lo + [(b, -m) for b, m in var]
             w2 = var + [(b, -m) for b, m in hi]
             quad(w1, v[f"R1_{k}"], sign=-1.0)
@@ -506,6 +532,93 @@ def cone_sizes(system: DelaySystem) -> list[int]:
     return sizes
 
 
+#: Parametrised problems kept for reuse: a d* bisection solves one structure at many delay bounds, and with the
+#: delays as cvxpy parameters (DPP) cvxpy compiles it once; compilation was about 80 % of a solve's time.
+PROBLEM_CACHE_SIZE = 8
+_PROBLEMS: OrderedDict[bytes, _Built] = OrderedDict()
+
+
+@dataclass
+class _Built:
+    """A built Jensen problem: its variables, value readers, vertex count, and the delay parameters (None when
+    the delays are constants in it: with a decay rate, which scales the vertices by e^{lambda h})."""
+
+    prob: Any
+    t: Any
+    v: dict
+    readers: dict
+    vertices: int
+    params: dict[int, dict[str, Any]] | None
+
+    def set_delays(self, system: DelaySystem) -> None:
+        """Write ``system``'s delay scalars into the parameters."""
+        if self.params is None:
+            return
+        for k, values in _delay_scalars(system).items():
+            for name, value in values.items():
+                self.params[k][name].value = value
+
+
+def _structure_key(system: DelaySystem, decay_rate: float, structure: str, labels) -> bytes:
+    """Everything the problem depends on but the delay bounds: matrices, rates, which delays are constant or
+    zero, which fixed-delay samples the layout shares, the structure and the agent labels."""
+    h = hashlib.sha256(repr((structure, decay_rate, system.a.shape)).encode())
+    h.update(np.ascontiguousarray(system.a).tobytes())
+    for ch in system.channels:
+        for m in (*ch.b_vertices, ch.c):
+            h.update(repr(m.shape).encode() + np.ascontiguousarray(m).tobytes())
+        h.update(repr((ch.rate, ch.constant, ch.h_min == 0)).encode())
+    lay = _Layout(system)
+    ends = sorted((k, "min" if hv == ch.h_min else "max", b) for (k, hv), b in lay.fixed_of.items()
+                  for ch in [system.channels[k]])
+    h.update(repr((ends, [s for _n, s in lay.blocks])).encode())
+    if labels is not None:
+        h.update(np.asarray(labels).tobytes())
+    return h.digest()
+
+
+def _problem(system: DelaySystem, decay_rate: float, structure: str, labels, out_labels) -> _Built:
+    """The problem of :func:`solve_jensen` on ``system``, from the cache when one of the same structure was built
+    (its delays are parameters then; at a decay rate > 0 nothing is cached)."""
+    import cvxpy as cp
+
+    key = _structure_key(system, decay_rate, structure, labels) if decay_rate == 0 else None
+    if key is not None and key in _PROBLEMS:
+        _PROBLEMS.move_to_end(key)
+        return _PROBLEMS[key]
+    params = None
+    scalars = _delay_scalars(system)
+    if key is not None:
+        params = {k: {name: cp.Parameter(nonneg=True, value=value, name=f"{name}_{k}") for name, value in sc.items()}
+                  for k, sc in scalars.items()}
+        scalars = params
+    shapes = variable_shapes(system)
+    if structure != "agent_block":
+        v, blocks, readers = _full_variables(shapes)
+    else:
+        v, blocks, readers = _agent_variables(system, shapes, labels, out_labels)
+    lay = _Layout(system)
+    t = cp.Variable(name="t")
+    cons = [b >> t * np.eye(b.shape[0]) for k in blocks if shapes[k][1] for b in blocks[k]]
+    cons += [rc >> t * np.eye(rc.shape[0]) for rc in _reciprocal_blocks(system, v, blocks, structure)]
+    nv = 0
+    for a, bs in _vertex_systems(system, decay_rate):
+        phi = _phi_blocks(system, lay, a, bs, v, schur=structure == "agent_block", scalars=scalars)
+        cons.append(0.5 * (phi + phi.T) << -t * np.eye(phi.shape[0]))
+        nv += 1
+    cons.append(sum(cp.trace(v[k]) for k, (_s, sym) in shapes.items() if sym) == 1)
+    cons.append(t <= 1)
+    with warnings.catch_warnings():  # cvxpy's advice on compile speed for many-channel LMIs: not for users
+        warnings.filterwarnings("ignore", message=".*too many subexpressions.*")
+        prob = cp.Problem(cp.Maximize(t), cons)
+    built = _Built(prob, t, v, readers, nv, params)
+    if key is not None:
+        _PROBLEMS[key] = built
+        while len(_PROBLEMS) > PROBLEM_CACHE_SIZE:
+            _PROBLEMS.popitem(last=False)
+    return built
+
+
 def solve_jensen(system: DelaySystem, decay_rate: float = 0.0, keep_values: bool = True,
                  structure: str = "full", labels: np.ndarray | None = None) -> JensenResult:
     """Solve the multi-channel Jensen criterion; the result is re-verified independently.
@@ -538,8 +651,6 @@ def solve_jensen(system: DelaySystem, decay_rate: float = 0.0, keep_values: bool
         ``system`` is the system the values certify (the output-reduced one unless ``full``, with the same
         dynamics); :func:`cosim.stability.verify.verify_jensen` re-checks them on it.
     """
-    import cvxpy as cp
-
     from cosim.stability.verify import verify_jensen
 
     if structure not in STRUCTURES:
@@ -548,25 +659,12 @@ def solve_jensen(system: DelaySystem, decay_rate: float = 0.0, keep_values: bool
         if labels is None:
             raise ValueError(f"structure {structure!r} needs the agent label of every state")
         system, out_labels = reduce_outputs(system, labels)
-    shapes = variable_shapes(system)
-    if structure != "agent_block":
-        v, blocks, readers = _full_variables(shapes)
-    else:
-        v, blocks, readers = _agent_variables(system, shapes, labels, out_labels)
-    lay = _Layout(system)
-    t = cp.Variable(name="t")
-    cons = [b >> t * np.eye(b.shape[0]) for k in blocks if shapes[k][1] for b in blocks[k]]
-    cons += [rc >> t * np.eye(rc.shape[0]) for rc in _reciprocal_blocks(system, v, blocks, structure)]
-    nv = 0
-    for a, bs in _vertex_systems(system, decay_rate):
-        phi = _phi_blocks(system, lay, a, bs, v, schur=structure == "agent_block")
-        cons.append(0.5 * (phi + phi.T) << -t * np.eye(phi.shape[0]))
-        nv += 1
-    cons.append(sum(cp.trace(v[k]) for k, (_s, sym) in shapes.items() if sym) == 1)
-    cons.append(t <= 1)
-    with warnings.catch_warnings():  # cvxpy's advice on compile speed for many-channel LMIs: not for users
-        warnings.filterwarnings("ignore", message=".*too many subexpressions.*")
-        prob = cp.Problem(cp.Maximize(t), cons)
+    built = _problem(system, decay_rate, structure, labels if structure == "agent_block" else None,
+                     out_labels if structure == "agent_block" else None)
+    prob, t, v, readers, nv = built.prob, built.t, built.v, built.readers, built.vertices
+    built.set_delays(system)
+    for var in prob.variables():  # a reused problem must not report the last solve's values
+        var.value = None
     t0 = time.perf_counter()
     status = _solve(prob, structure)
     elapsed = time.perf_counter() - t0
