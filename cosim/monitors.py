@@ -454,12 +454,40 @@ def saturation_events(traj: Trajectory, model: str, cfg) -> tuple[dict[str, Any]
     fin = final_window(traj.t, cfg, traj.valid())
     t0 = float(traj.t[fin][0]) if fin.any() else float(traj.t[0])
     t1 = float(traj.t[fin][-1]) if fin.any() else float(traj.t[-1])
-    events = [Event("saturation", model, t0, "degraded", (i,),
-                    f"{_uav(i)} at {name.replace('sat_', '').replace('stop_', '')} "
-                    f"{'stop' if name.startswith('stop_') else 'limit'} {100 * share:.0f} % of the final "
-                    f"{t1 - t0:.0f} s flown", t1, {"flag": name, "share_final": share})
-              for name, i, share in sustained]
+    events = []
+    for name, i, share in sustained:
+        detail, figures = _thrust_side(traj, fin, i) if name == "sat_thrust" else ("", {})
+        events.append(Event("saturation", model, t0, "degraded", (i,),
+                            f"{_uav(i)} at {name.replace('sat_', '').replace('stop_', '')} "
+                            f"{'stop' if name.startswith('stop_') else 'limit'} {100 * share:.0f} % of the final "
+                            f"{t1 - t0:.0f} s flown{detail}", t1, {"flag": name, "share_final": share, **figures}))
     return summary, events
+
+
+def _thrust_side(traj: Trajectory, window: np.ndarray, i: int) -> tuple[str, dict[str, float]]:
+    """Which side of the thrust range UAV ``i`` sat at in ``window`` while flagged (from guidance's thrust target:
+    zero thrust, the brake of last resort, or full thrust), and with a wind record the mean vertical wind over
+    its zero-thrust samples: in rising air an aircraft holding its height glides down through the air, and the
+    weight's share along its path can outweigh the drag, leaving it no way to slow down. ``("", {})`` without
+    guidance's thrust target (the point masses)."""
+    cmd = traj.channels.get("cmd_thrust_n")
+    flag = traj.channels.get("sat_thrust")
+    if cmd is None or flag is None:
+        return "", {}
+    on = window & (np.nan_to_num(flag[:, i], nan=0.0) > 0.5) & np.isfinite(cmd[:, i])
+    if not on.any():
+        return "", {}
+    zero = on & (cmd[:, i] <= 0.0)
+    share_zero = float(zero.sum() / on.sum())
+    figures = {"zero_thrust_share": share_zero}
+    text = f" (at zero thrust {100 * share_zero:.0f} % of it, full thrust {100 * (1 - share_zero):.0f} %"
+    wind = traj.channels.get("wind_d_mps")
+    if wind is not None and zero.any() and np.isfinite(wind[zero, i]).all():
+        up = -float(np.mean(wind[zero, i]))
+        figures["mean_updraft_at_zero_thrust_mps"] = up
+        text += f"; at zero thrust the air rose {up:.1f} m/s on average" if up > 0 else (
+            f"; at zero thrust the air sank {-up:.1f} m/s on average")
+    return text + ")", figures
 
 
 # ----- a whole model ------------------------------------------------------------------------------------------

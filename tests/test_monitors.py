@@ -237,3 +237,31 @@ def test_an_overspeed_just_past_its_limit_reads_as_past_it():
 
     assert "at 40.71 m/s, above the overspeed limit of 40.70 m/s" in _overspeed(1, 40.7061, 40.7)
     assert "at 45.0 m/s, above the overspeed limit of 40.7 m/s" in _overspeed(1, 45.0, 40.7)
+
+
+def test_thrust_saturation_says_which_side_and_the_air_it_was_in():
+    """Guidance's thrust target tells the sides apart: UAV 1 holds zero thrust in air rising at 2 m/s over the
+    final window, UAV 2 full thrust for three quarters of it and zero thrust in sinking air for the rest."""
+    from cosim.monitors import saturation_events
+    from cosim.results import Trajectory
+
+    t = np.arange(0.0, 60.0 + 1e-9, 0.05)
+    q = np.zeros((t.size, 2, 3))
+    fin = t >= 40.0
+    sat = np.zeros((t.size, 2))
+    sat[fin] = 1.0
+    cmd = np.full((t.size, 2), 20.0)
+    cmd[fin, 0] = 0.0
+    cmd[fin & (t >= 55.0), 1] = 0.0
+    wind_d = np.zeros((t.size, 2))
+    wind_d[:, 0] = -2.0
+    wind_d[:, 1] = 0.5
+    traj = Trajectory(t, q, q.copy(), q.copy(), {"sat_thrust": sat, "cmd_thrust_n": cmd, "wind_d_mps": wind_d})
+    _summary, events = saturation_events(traj, "jsbsim", MonitorsConfig())
+    first, second = sorted(events, key=lambda e: e.agents)
+    assert "at zero thrust 100 % of it, full thrust 0 %; at zero thrust the air rose 2.0 m/s" in first.message
+    assert first.figures["mean_updraft_at_zero_thrust_mps"] == pytest.approx(2.0)
+    assert "at zero thrust 25 % of it, full thrust 75 %; at zero thrust the air sank 0.5 m/s" in second.message
+    q_only = Trajectory(t, q, q.copy(), q.copy(), {"sat_thrust": sat})  # the point masses: no thrust target
+    _summary, (event, _other) = saturation_events(q_only, "pointmass", MonitorsConfig())
+    assert event.message.endswith("flown")
