@@ -55,7 +55,7 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
     is certified by no criterion, or its exact constant-delay margin is below the scenario's delay bound; the
     initial state lies outside the certified region of attraction under saturation (or none is certified); the
     run is too short for the divergence tests."""
-    events = region_events(cert) + short_run_events(scenario)
+    events = region_events(cert) + short_run_events(scenario) + updraft_events(scenario)
     craft = (cert or {}).get("aircraft")
     if not craft:
         if scenario.model == "both" and cert and "error" not in cert:  # no lags: the identification failed
@@ -147,6 +147,40 @@ def short_run_events(scenario) -> list[Event]:
             f"the second half of the run, after the acquisition; they are not judged; fly at least "
             f"{2 * cfg.final_window_s:g} s or shorten the window")))
     return events
+
+
+def updraft_events(scenario) -> list[Event]:
+    """A warning when the updraft the run's turbulence brings with even odds (:func:`cosim.flight.environment.
+    run_updraft`) gives a UAV holding its height more along-track acceleration than its drag takes away at zero
+    thrust (the level-flight braking limit at the reference's airspeed, :func:`cosim.flight.envelope.
+    along_track_range`): the formation cannot be held through it, and the point masses, which fly no
+    turbulence, will not show it."""
+    from cosim.flight.environment import run_updraft
+
+    if scenario.model == "reference":
+        return []
+    up = run_updraft(scenario)
+    if up is None:
+        return []
+    from cosim.coordinator import PROJECT_ROOT
+    from cosim.errors import FlightSetupError, InputError
+    from cosim.flight.envelope import along_track_range
+
+    try:
+        braking = -along_track_range(scenario.agents.aircraft, PROJECT_ROOT, up["height_m"], up["airspeed_mps"])[0]
+    except (FlightSetupError, InputError):  # an untrimmable reference speed is refused elsewhere, its field named
+        return []
+    if up["along_gain_mps2"] <= braking:
+        return []
+    env = scenario.environment
+    return [Event("preflight", "environment", 0.0, "warning", (), (
+        f"in the run's {env.turbulence_class} turbulence at {up['height_m']:.0f} m (sigma_w = {up['sigma_w_mps']:.2f} "
+        f"m/s, L_w = {up['L_w_m']:.0f} m) an updraft of {up['updraft_mps']:.2f} m/s, sustained over "
+        f"{up['L_w_m'] / (2 * up['airspeed_mps']):.1f} s, comes with even odds within {scenario.duration_s:g} s; "
+        f"holding its height in it a UAV at {up['airspeed_mps']:.1f} m/s gains "
+        f"{up['along_gain_mps2']:.2f} m/s^2 along its path, more than the {braking:.2f} m/s^2 its drag takes away at "
+        "zero thrust: expect UAVs to run ahead of their slots while it lasts (the point masses fly no turbulence)"),
+        figures={**up, "braking_mps2": braking})]
 
 
 def region_events(cert: dict[str, Any] | None) -> list[Event]:

@@ -384,3 +384,50 @@ def test_the_final_rms_formation_error_is_over_the_last_30_s_of_finite_samples()
     form[(t >= 60.0) & (t < 70.0)] = np.abs(np.sin(2 * np.pi * 0.5 * t[(t >= 60.0) & (t < 70.0)]))[:, None] * amp
     assert final_rms(t, form) == pytest.approx(expected, rel=2e-3)
     assert final_rms(t, np.full_like(form, np.nan)) is None
+
+
+def test_the_sustained_updraft_of_a_run_is_its_median_by_an_independent_synthesis():
+    """median_sustained_updraft draws the Dryden vertical gust in the frequency domain; here 2000 runs are made
+    in the time domain instead, white noise through the Dryden shaping filter
+    sigma sqrt(L / (pi V)) (1 + sqrt(3) (L / V) s) / (1 + (L / V) s)^2 (bilinear, after a 200 s start-up), and the
+    largest average over L / (2 V) exceeds the returned value in half of them (3 standard errors of both
+    samples: +-0.08)."""
+    import scipy.signal
+
+    from cosim.flight.environment import median_sustained_updraft
+
+    sigma, length, v, duration, dt = 1.5, 300.0, 20.0, 120.0, 0.05
+    w_median = median_sustained_updraft(sigma, length, v, duration)
+    k = length / v
+    num, den = [math.sqrt(3.0) * k, 1.0], [k * k, 2.0 * k, 1.0]
+    b, a, _ = scipy.signal.cont2discrete((num, den), dt, method="bilinear")
+    runs, start, n = 2000, round(200.0 / dt), round(duration / dt)
+    noise = np.random.default_rng(7).standard_normal((runs, start + n))
+    w = scipy.signal.lfilter(np.ravel(b), a, noise, axis=1)[:, start:]
+    w *= sigma / w.std()
+    m = round(length / (2 * v) / dt)
+    c = np.concatenate([np.zeros((runs, 1)), np.cumsum(w, axis=1)], axis=1)
+    sustained = ((c[:, m:] - c[:, :-m]) / m).max(axis=1)
+    assert abs(np.mean(sustained > w_median) - 0.5) < 0.08
+    assert np.mean(w.max(axis=1) > w_median) > 0.75  # the instantaneous peak is another, larger quantity
+
+
+def test_a_run_in_moderate_turbulence_is_warned_that_updrafts_outrun_the_brakes_and_light_is_not():
+    """paper_wind.toml (moderate, 300 m, 20.6 m/s airspeed): its median sustained updraft gives a UAV that holds
+    its height g w / V beyond the Aerosonde's level-flight braking limit (-D / m at zero thrust, 0.78 m/s^2); in
+    light turbulence (half the intensity) it does not. JSBSim agrees: the fleet settles in light turbulence on
+    both seeds of scenarios/sweeps/turbulence_loss.toml and in moderate on neither (README)."""
+    from cosim.runner import updraft_events
+
+    (event,) = updraft_events(load_scenario(ROOT / "scenarios" / "paper_wind.toml"))
+    f = event.figures
+    assert f["sigma_w_mps"] == pytest.approx(0.1 * 30.0 * KT) and f["L_w_m"] == pytest.approx(300.0)
+    assert f["along_gain_mps2"] == pytest.approx(9.80665 * f["updraft_mps"] / f["airspeed_mps"])
+    assert f["along_gain_mps2"] > f["braking_mps2"] > 0.5
+    light = load_scenario(ROOT / "scenarios" / "paper_wind.toml", {"environment": {
+        "wind_ned_mps": [0.0, 5.0, 0.0], "turbulence": "light"}})
+    assert updraft_events(light) == []
+    high = load_scenario(ROOT / "scenarios" / "paper_wind.toml", {
+        "reference": {"position_m": [100.0, 100.0, -600.0]},
+        "initial": {"position_min_m": [0.0, 0.0, -605.0], "position_max_m": [200.0, 200.0, -595.0]}})
+    assert updraft_events(high) == []  # above 1000 ft: no low-altitude model, no warning

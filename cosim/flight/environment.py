@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cosim.errors import FlightSetupError
-from cosim.flight.units import FT
+from cosim.flight.units import FT, G0
 
 #: Knots in m/s.
 KT = 0.514444
@@ -239,6 +239,71 @@ def reference_airspeed_mps(scenario) -> float:
     ref = scenario.reference
     wind = MeanWind(scenario.environment)(-float(ref.position_m[2]))[0]
     return float(np.linalg.norm(np.asarray(ref.velocity_mps, dtype=float) - wind))
+
+
+#: MIL-F-8785C's low-altitude model holds below this height (m; 1000 ft); above it JSBSim interpolates towards
+#: exceedance tables that cosim does not carry, and :func:`run_updraft` says nothing.
+LOW_ALTITUDE_LIMIT_M = 1000.0 * FT
+
+
+#: Runs and seed of the Monte Carlo estimate of :func:`run_updraft` (deterministic: the same scenario gives the
+#: same warning).
+UPDRAFT_RUNS, UPDRAFT_SEED = 400, 20261217
+
+
+def run_updraft(scenario) -> dict[str, float] | None:
+    """The sustained updraft a run through the scenario's turbulence meets with even odds, and what it costs to hold
+    height in it; None without turbulence or above :data:`LOW_ALTITUDE_LIMIT_M`.
+
+    The vertical gust w of MIL-F-8785C's Dryden form has intensity sigma_w and scale L_w at the reference's
+    starting height (:func:`milspec_low_altitude`), and at the airspeed V the spectrum
+    ``sigma_w^2 (L_w / (pi V)) (1 + 3 (L_w w / V)^2) / (1 + (L_w w / V)^2)^2``, whose integral time scale is
+    L_w / (2 V). "Sustained" is w averaged over that time scale; its largest value over a run of the scenario's
+    duration is a random number whose median this returns, estimated over :data:`UPDRAFT_RUNS` runs
+    synthesised from the spectrum (:func:`median_sustained_updraft`). An aircraft that holds its height in an
+    updraft w glides down through the air at w / V, and the weight's component along its path gives it g w / V of
+    acceleration, which only drag can take away once the thrust is zero (the caller compares it with the braking
+    limit).
+
+    Returns
+    -------
+    dict
+        ``sigma_w_mps``, ``L_w_m``, ``height_m``, ``airspeed_mps``, ``updraft_mps`` (the median sustained
+        maximum) and ``along_gain_mps2`` (g w / V).
+    """
+    env = scenario.environment
+    w20 = env.turbulence_w20_mps
+    height = -float(scenario.reference.position_m[2])
+    if w20 <= 0 or not 0 < height < LOW_ALTITUDE_LIMIT_M:
+        return None
+    ms = milspec_low_altitude(w20, height)
+    v = reference_airspeed_mps(scenario)
+    w = median_sustained_updraft(ms["sigma_w_mps"], ms["L_w_m"], v, float(scenario.duration_s))
+    return {"sigma_w_mps": ms["sigma_w_mps"], "L_w_m": ms["L_w_m"], "height_m": height, "airspeed_mps": v,
+            "updraft_mps": w, "along_gain_mps2": G0 * w / v}
+
+
+def median_sustained_updraft(sigma_w: float, length_m: float, airspeed_mps: float, duration_s: float,
+                             runs: int = UPDRAFT_RUNS, seed: int = UPDRAFT_SEED) -> float:
+    """Median over ``runs`` synthetic runs of duration ``duration_s`` (s) of the largest Dryden vertical gust (m/s)
+    averaged over its integral time scale L_w / (2 V): each run is drawn in the frequency domain from the spectrum
+    of :func:`run_updraft` on a record four times longer (no wrap-around), scaled to ``sigma_w``."""
+    tau = length_m / (2.0 * airspeed_mps)
+    dt = min(0.05, tau / 20.0)
+    n = max(2, math.ceil(duration_s / dt))
+    total = 4 * n
+    omega = 2.0 * math.pi * np.fft.rfftfreq(total, dt)
+    x = length_m * omega / airspeed_mps
+    amplitude = np.sqrt((1.0 + 3.0 * x * x) / (1.0 + x * x) ** 2)
+    rng = np.random.default_rng(seed)
+    spectrum = (rng.standard_normal((runs, omega.size)) + 1j * rng.standard_normal((runs, omega.size))) * amplitude
+    w = np.fft.irfft(spectrum, n=total, axis=1)
+    w *= sigma_w / w.std()
+    m = max(1, round(tau / dt))
+    csum = np.cumsum(w[:, :n], axis=1)
+    csum = np.concatenate([np.zeros((runs, 1)), csum], axis=1)
+    averaged = (csum[:, m:] - csum[:, :-m]) / m if n > m else w[:, :n].mean(axis=1, keepdims=True)
+    return float(np.median(averaged.max(axis=1)))
 
 
 def configure(aircraft, spec: AircraftEnvironment, jsbsim_autopilot: bool = True) -> None:
