@@ -118,10 +118,14 @@ def _milspec_low_altitude(w20_mps: float, height_m: float) -> tuple[float, float
 @pytest.mark.parametrize("severity, w20_kt, model, height_m", [
     ("moderate", 30.0, "dryden", 100.0),
     ("light", 15.0, "tustin", 250.0),
+    ("moderate", 30.0, "dryden", 600.0),
 ])
 def test_turbulence_intensities_match_mil_f_8785c(severity, w20_kt, model, height_m):
     """The standard deviations of JSBSim's turbulence velocities for a scenario's class, model and height equal the
-    MIL-F-8785C intensities (sigma_u for north and east, sigma_w for down).
+    MIL-F-8785C intensities (sigma_u for north and east, sigma_w for down). Below 1000 ft they are the
+    specification's low-altitude formulas; at 600 m (1969 ft), between the low- and high-altitude models, the
+    intensity and scale of cosim.flight.environment.milspec_vertical (the exceedance curve, interpolated as
+    FGWinds does; sigma_u = sigma_w and L_u = L_w there), which JSBSim's measured turbulence checks.
 
     Sample: 8 aircraft (each seeded from the scenario as a fleet is) x 300 s at 120 Hz in a 20 m/s wind tunnel,
     sampled at 10 Hz. For a process with correlation time tau the relative standard error of a sample standard
@@ -148,7 +152,13 @@ def test_turbulence_intensities_match_mil_f_8785c(severity, w20_kt, model, heigh
             for _ in range(int(rate / 10)):
                 fdm.run()
             samples[k, i] = [fdm[f"atmosphere/turb-{a}-fps"] * FT for a in ("north", "east", "down")]
-    sigma_u, sigma_w, l_u, l_w = _milspec_low_altitude(w20_kt * KT, height_m)
+    if height_m / FT <= 1000.0:
+        sigma_u, sigma_w, l_u, l_w = _milspec_low_altitude(w20_kt * KT, height_m)
+    else:
+        from cosim.flight.environment import SEVERITY, milspec_vertical
+
+        sigma_w, l_w = milspec_vertical(w20_kt * KT, SEVERITY[severity][1], height_m)
+        sigma_u, l_u = sigma_w, l_w
     total = samples.shape[0] * duration
     tau = np.array([l_u / v, l_u / (2 * v), l_w / (2 * v)])
     bound = 4.0 * np.sqrt(tau / (2.0 * total))
@@ -415,7 +425,8 @@ def test_the_sustained_updraft_of_a_run_is_its_median_by_an_independent_synthesi
 def test_a_run_in_moderate_turbulence_is_warned_that_updrafts_outrun_the_brakes_and_light_is_not():
     """paper_wind.toml (moderate, 300 m, 20.6 m/s airspeed): its median sustained updraft gives a UAV that holds
     its height g w / V beyond the Aerosonde's level-flight braking limit (-D / m at zero thrust, 0.78 m/s^2); in
-    light turbulence (half the intensity) it does not. JSBSim agrees: the fleet settles in light turbulence on
+    light turbulence (half the intensity) it does not, unless flown at 600 m, where the exceedance curve sets the
+    intensity. JSBSim agrees: the fleet settles in light turbulence on
     both seeds of scenarios/sweeps/turbulence_loss.toml and in moderate on neither (README)."""
     from cosim.runner import updraft_events
 
@@ -427,7 +438,9 @@ def test_a_run_in_moderate_turbulence_is_warned_that_updrafts_outrun_the_brakes_
     light = load_scenario(ROOT / "scenarios" / "paper_wind.toml", {"environment": {
         "wind_ned_mps": [0.0, 5.0, 0.0], "turbulence": "light"}})
     assert updraft_events(light) == []
-    high = load_scenario(ROOT / "scenarios" / "paper_wind.toml", {
+    high = load_scenario(ROOT / "scenarios" / "paper_wind.toml", {"environment": {
+        "wind_ned_mps": [0.0, 5.0, 0.0], "turbulence": "light"},
         "reference": {"position_m": [100.0, 100.0, -600.0]},
         "initial": {"position_min_m": [0.0, 0.0, -605.0], "position_max_m": [200.0, 200.0, -595.0]}})
-    assert updraft_events(high) == []  # above 1000 ft: no low-altitude model, no warning
+    (event,) = updraft_events(high)  # light turbulence at 1969 ft is the exceedance curve's: sigma_w 1.6x
+    assert event.figures["sigma_w_mps"] > 1.5 * 0.1 * 15.0 * KT

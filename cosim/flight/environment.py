@@ -91,6 +91,37 @@ def milspec_low_altitude(w20_mps: float, height_m: float) -> dict[str, float]:
             "L_w_m": h_ft * FT}
 
 
+#: MIL-F-8785C Fig. 7 (p. 49), the high-altitude intensity sigma (ft/s) against altitude (ft), one row per
+#: probability-of-exceedance curve 1-7, as FGWinds holds it (linear in altitude, held beyond the ends).
+POE_ALTITUDES_FT = (500.0, 1750.0, 3750.0, 7500.0, 15000.0, 25000.0, 35000.0, 45000.0, 55000.0, 65000.0, 75000.0,
+                    80000.0)
+POE_SIGMA_FTPS = {
+    1: (3.2, 2.2, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    2: (4.2, 3.6, 3.3, 1.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    3: (6.6, 6.9, 7.4, 6.7, 4.6, 2.7, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0),
+    4: (8.6, 9.6, 10.6, 10.1, 8.0, 6.6, 5.0, 4.2, 2.7, 0.0, 0.0, 0.0),
+    5: (11.8, 13.0, 16.0, 15.1, 11.6, 9.7, 8.1, 8.2, 7.9, 4.9, 3.2, 2.1),
+    6: (15.6, 17.6, 23.0, 23.6, 22.1, 20.0, 16.0, 15.1, 12.1, 7.9, 6.2, 5.1),
+    7: (18.7, 21.5, 28.4, 30.2, 30.7, 31.0, 25.2, 23.1, 17.5, 10.7, 8.4, 7.2),
+}
+
+
+def milspec_vertical(w20_mps: float, poe_index: int, height_m: float) -> tuple[float, float]:
+    """``(sigma_w, L_w)`` (m/s, m) of MIL-F-8785C's vertical gust at ``height_m`` as JSBSim's FGWinds computes them:
+    the low-altitude model up to 1000 ft (:func:`milspec_low_altitude`), the exceedance curve ``poe_index`` of
+    :data:`POE_SIGMA_FTPS` with L_w = 1750 ft above 2000 ft, and in between both interpolated linearly in height
+    (L_w from 1000 to 1750 ft, sigma_w from 0.1 W20 to the curve's value at that height)."""
+    h_ft = max(height_m / FT, 10.0)
+    if h_ft <= 1000.0:
+        low = milspec_low_altitude(w20_mps, height_m)
+        return low["sigma_w_mps"], low["L_w_m"]
+    curve = float(np.interp(h_ft, POE_ALTITUDES_FT, POE_SIGMA_FTPS[int(poe_index)])) * FT
+    if h_ft <= 2000.0:
+        share = (h_ft - 1000.0) / 1000.0
+        return 0.1 * w20_mps + share * (curve - 0.1 * w20_mps), (1000.0 + share * 750.0) * FT
+    return curve, 1750.0 * FT
+
+
 def aircraft_seeds(seed: int, n: int, extra: int = 0) -> np.ndarray:
     """``(n, BASE_SEEDS + extra)`` JSBSim seeds in [0, 2^31): per aircraft simulation/randomseed,
     atmosphere/randomseed, then ``extra`` more (the sensors'), each aircraft from its own SeedSequence child."""
@@ -241,11 +272,6 @@ def reference_airspeed_mps(scenario) -> float:
     return float(np.linalg.norm(np.asarray(ref.velocity_mps, dtype=float) - wind))
 
 
-#: MIL-F-8785C's low-altitude model holds below this height (m; 1000 ft); above it JSBSim interpolates towards
-#: exceedance tables that cosim does not carry, and :func:`run_updraft` says nothing.
-LOW_ALTITUDE_LIMIT_M = 1000.0 * FT
-
-
 #: Runs and seed of the Monte Carlo estimate of :func:`run_updraft` (deterministic: the same scenario gives the
 #: same warning).
 UPDRAFT_RUNS, UPDRAFT_SEED = 400, 20261217
@@ -253,10 +279,10 @@ UPDRAFT_RUNS, UPDRAFT_SEED = 400, 20261217
 
 def run_updraft(scenario) -> dict[str, float] | None:
     """The sustained updraft a run through the scenario's turbulence meets with even odds, and what it costs to hold
-    height in it; None without turbulence or above :data:`LOW_ALTITUDE_LIMIT_M`.
+    height in it; None without turbulence.
 
     The vertical gust w of MIL-F-8785C's Dryden form has intensity sigma_w and scale L_w at the reference's
-    starting height (:func:`milspec_low_altitude`), and at the airspeed V the spectrum
+    starting height (:func:`milspec_vertical`, as JSBSim computes them), and at the airspeed V the spectrum
     ``sigma_w^2 (L_w / (pi V)) (1 + 3 (L_w w / V)^2) / (1 + (L_w w / V)^2)^2``, whose integral time scale is
     L_w / (2 V). "Sustained" is w averaged over that time scale; its largest value over a run of the scenario's
     duration is a random number whose median this returns, estimated over :data:`UPDRAFT_RUNS` runs
@@ -274,12 +300,12 @@ def run_updraft(scenario) -> dict[str, float] | None:
     env = scenario.environment
     w20 = env.turbulence_w20_mps
     height = -float(scenario.reference.position_m[2])
-    if w20 <= 0 or not 0 < height < LOW_ALTITUDE_LIMIT_M:
+    if w20 <= 0 or height <= 0:
         return None
-    ms = milspec_low_altitude(w20, height)
+    sigma_w, length = milspec_vertical(w20, SEVERITY[env.turbulence_class][1], height)
     v = reference_airspeed_mps(scenario)
-    w = median_sustained_updraft(ms["sigma_w_mps"], ms["L_w_m"], v, float(scenario.duration_s))
-    return {"sigma_w_mps": ms["sigma_w_mps"], "L_w_m": ms["L_w_m"], "height_m": height, "airspeed_mps": v,
+    w = median_sustained_updraft(sigma_w, length, v, float(scenario.duration_s))
+    return {"sigma_w_mps": sigma_w, "L_w_m": length, "height_m": height, "airspeed_mps": v,
             "updraft_mps": w, "along_gain_mps2": G0 * w / v}
 
 
