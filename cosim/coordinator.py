@@ -394,6 +394,14 @@ def _ticks(rate_hz: float, fdm_rate_hz: float, n_steps: int) -> np.ndarray:
     return mask
 
 
+def _output_index(t_out: np.ndarray, fdm_rate_hz: float, n_steps: int) -> np.ndarray:
+    """``(n_steps + 1,)``: the output sample each FDM step writes (the step nearest its time), -1 for none."""
+    out_step = np.round(t_out * fdm_rate_hz).astype(int)
+    index = np.full(n_steps + 1, -1)
+    index[out_step[out_step <= n_steps]] = np.nonzero(out_step <= n_steps)[0]
+    return index
+
+
 class _Progress:
     def __init__(self, enabled: bool, total_s: float, label: str):
         self.bar = None
@@ -430,13 +438,11 @@ def run_fleet(setup: FlightSetup, progress: bool = False) -> tuple[Trajectory, S
     dt = 1.0 / fl.fdm_rate_hz
     n_steps = round(sc.duration_s * fl.fdm_rate_hz)
     t_out = sc.integration.output_times(sc.duration_s)
-    out_step = np.round(t_out * fl.fdm_rate_hz).astype(int)
-    keep = out_step <= n_steps
-    out_index = dict(zip(out_step[keep].tolist(), np.nonzero(keep)[0].tolist(), strict=True))
+    out_index = _output_index(t_out, fl.fdm_rate_hz, n_steps)
     bcast = set(np.nonzero(_ticks(sc.network.broadcast_rate_hz, fl.fdm_rate_hz, n_steps))[0].tolist())
     ctrl = set(np.nonzero(_ticks(sc.control.control_rate_hz, fl.fdm_rate_hz, n_steps))[0].tolist())
     nav = _Navigation(sc, setup.q0, setup.p0, fl.fdm_rate_hz, n_steps)
-    events = sorted(bcast | ctrl | set(out_index) | nav.fixes)
+    events = sorted(bcast | ctrl | set(np.nonzero(out_index >= 0)[0].tolist()) | nav.fixes)
     rec = _Recorder(t_out, n)
     fleet, channel = setup.fleet, setup.channel
     stall_count = np.zeros(n, dtype=int)
@@ -455,7 +461,7 @@ def run_fleet(setup: FlightSetup, progress: bool = False) -> tuple[Trajectory, S
             fleet.advance(k - done)
             done = k
             t = k * dt
-            j = out_index.get(k)
+            j = int(out_index[k]) if out_index[k] >= 0 else None
             s = fleet.read(full=j is not None)
             q, p = s.q, s.p  # the truth: recorded and judged
             qm, pm = nav.measure(k, t, q, p, k in bcast or k in ctrl)  # what the law and the network see

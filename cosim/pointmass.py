@@ -515,7 +515,7 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         ``completed``, or ``diverged`` (non-finite state, a monitor's stop event), ``failed``, ``interrupted``.
     """
     from cosim.control.formation import FormationLaw
-    from cosim.coordinator import _Navigation, _ticks
+    from cosim.coordinator import _Navigation, _output_index, _ticks
     from cosim.flight.environment import MeanWind
     from cosim.monitors import Guard
     from cosim.network.channel import Channel
@@ -594,14 +594,6 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
         status = Status("interrupted", reason="interrupted by the user", time_s=float(k * dt),
                         advice="the data up to the interruption are kept")
     return rec.trajectory(), status
-
-
-def _output_index(t_out: np.ndarray, fdm_hz: float, steps: int) -> np.ndarray:
-    """``(steps + 1,)``: the output sample each integration step writes, -1 for none."""
-    out_step = np.round(t_out * fdm_hz).astype(int)
-    out_index = np.full(steps + 1, -1)
-    out_index[out_step[out_step <= steps]] = np.nonzero(out_step <= steps)[0]
-    return out_index
 
 
 def _judge(guard, j: int, t: float, q: np.ndarray, p: np.ndarray, speed: np.ndarray, name: str) -> Status | None:
