@@ -79,7 +79,7 @@ import numpy as np
 from cosim.control.formation import FormationLaw
 from cosim.control.guidance import Guidance, GuidanceLimits
 from cosim.errors import FlightSetupError, InputError
-from cosim.monitors import Guard, stall_samples
+from cosim.monitors import Guard, first_non_finite, stall_samples
 from cosim.network.channel import Channel
 from cosim.network.delay import make_delay
 from cosim.network.faults import FaultTimeline
@@ -615,9 +615,8 @@ def _divergence(sc, t, q, p, vals, states, airspeed, alpha, load, vs1, stall_alp
             and not ground.any() and -q[:, 2].max() >= fl.min_altitude_m
             and stall_count.max() < stall_limit):
         return None
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(p).all(axis=1) & np.isfinite(vals).all(axis=1)
-    if not finite.all():
-        i = int(np.nonzero(~finite)[0][0])
+    i = first_non_finite(q, p, vals)
+    if i is not None:
         return _stop("non_finite", t, i, f"non-finite state of UAV {i + 1}",
                      "the flight model blew up; try a smaller flight.fdm_rate_hz step or gentler gains")
     if ground.any():

@@ -102,6 +102,12 @@ def shortest_divergence_run_s(cfg) -> tuple[float, float]:
 STOP_KINDS = ("non_finite", "ground", "altitude_floor", "stall", "divergence", "overspeed", "altitude")
 
 
+def first_non_finite(*states: np.ndarray) -> int | None:
+    """The first agent (0-based) whose row is not finite in any of ``states`` (each ``(n, k)``), or None."""
+    finite = np.logical_and.reduce([np.isfinite(x).all(axis=1) for x in states])
+    return None if finite.all() else int(np.nonzero(~finite)[0][0])
+
+
 def _uav(i: int) -> str:
     return f"UAV {i + 1}"
 

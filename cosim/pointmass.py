@@ -599,10 +599,11 @@ def fly_pointmass(scenario, model: PointMassModel, q_init: np.ndarray, p_init: n
 def _judge(guard, j: int, t: float, q: np.ndarray, p: np.ndarray, speed: np.ndarray, name: str) -> Status | None:
     """The status that stops the flight at output sample ``j`` (a non-finite state, a guard's stop event), or
     None."""
+    from cosim.monitors import first_non_finite
     from cosim.outcomes import Event
 
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(p))):
-        i = int(np.nonzero(~np.isfinite(q).all(axis=1))[0][0]) if not np.isfinite(q).all() else 0
+    i = first_non_finite(q, p)
+    if i is not None:
         reason = f"non-finite state of UAV {i + 1}"
         return Status("diverged", reason, t, i, event=Event("non_finite", name, t, "safety", (i,), reason))
     stop = guard.check(j, q, p, speed)

@@ -265,3 +265,16 @@ def test_thrust_saturation_says_which_side_and_the_air_it_was_in():
     q_only = Trajectory(t, q, q.copy(), q.copy(), {"sat_thrust": sat})  # the point masses: no thrust target
     _summary, (event, _other) = saturation_events(q_only, "pointmass", MonitorsConfig())
     assert event.message.endswith("flown")
+
+
+def test_a_non_finite_velocity_names_its_own_uav():
+    """The point masses named UAV 1 whenever only a velocity was non-finite; the shared check names the UAV
+    whose row is not finite in any of the states."""
+    from cosim.monitors import first_non_finite
+
+    q, p = np.zeros((3, 3)), np.zeros((3, 3))
+    assert first_non_finite(q, p) is None
+    p[2, 1] = np.nan
+    assert first_non_finite(q, p) == 2
+    q[1, 0] = np.inf
+    assert first_non_finite(q, p) == 1
