@@ -54,7 +54,7 @@ def preflight_events(scenario, cert: dict[str, Any] | None) -> list[Event]:
     """Warnings before anything flies: the aircraft's loop (identified lags, the network, the law's hold)
     is certified by no criterion, or its exact constant-delay margin is below the scenario's delay bound; the
     initial state lies outside the certified region of attraction under saturation (or none is certified); the
-    run is too short for the divergence tests."""
+    run is too short for the divergence tests; its turbulence brings updrafts that outrun the brakes."""
     events = region_events(cert) + short_run_events(scenario) + updraft_events(scenario)
     craft = (cert or {}).get("aircraft")
     if not craft:
