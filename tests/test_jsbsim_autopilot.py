@@ -157,7 +157,7 @@ def test_the_speed_loops_airspeed_rate_is_the_true_rate_in_still_air():
 
 
 def test_turbulence_does_not_drive_the_throttle_from_stop_to_stop():
-    """In moderate turbulence the pitot's airspeed, differenced over one 480 Hz frame, has ~10 m/s^2 of rate: a
+    """In moderate turbulence the pitot's airspeed, differenced over one 480 Hz frame, has 13 m/s^2 (std) of rate: a
     speed loop closed on it drove the throttle from stop to stop (paper_wind: at a stop 43-48 % of the time, the
     realised thrust 20 N below guidance's). Through the complementary filter, turbulence reaches the rate
     scaled by the crossover (1 rad/s) times the gust's part above it: straight flight, 10 s after the speed

@@ -170,7 +170,7 @@ def channels() -> list[tuple[str, list[str]]]:
                  note="accelerometers: L + T sin(alpha) (N)"),
         # the airspeed rate of a complementary filter (as TECS's): the accelerometers' rate along the air path
         # above the crossover, the pitot's below it. Differenced over one 480 Hz frame, the pitot's airspeed
-        # carried the turbulence's every step: 12 m/s^2 of rate in moderate turbulence, which drove the
+        # carried the turbulence's every step: 13 m/s^2 (std) of rate in moderate turbulence, which drove the
         # throttle from stop to stop and left the realised thrust 20 N below guidance's (paper_wind).
         function("ap/airspeed-rate-mps2", ("sum", ("product", G0, ("cos", b), ("difference",
                                                     ("product", "ap/in/nx", ("cos", a)),
