@@ -66,3 +66,10 @@ def test_an_infeasible_solve_after_a_feasible_one_reports_no_values():
     bad = jensen.solve_jensen(_system(5.0))
     assert ok.feasible and not bad.feasible
     assert not bad.values or not np.allclose(bad.values["P"], ok.values["P"])
+
+
+def test_a_problem_above_the_size_limit_is_not_kept(monkeypatch):
+    monkeypatch.setattr(jensen, "PROBLEM_CACHE_MAX_DIMENSION", jensen.lmi_dimension(_system(0.1)) - 1)
+    jensen._PROBLEMS.clear()
+    assert jensen.solve_jensen(_system(0.1)).feasible
+    assert len(jensen._PROBLEMS) == 0

@@ -59,7 +59,8 @@ of size m(m+1)/2 in its KKT system: one solve costs about m^4.4 (measured: m = 6
 Reuse: a d* bisection solves one structure at many delay bounds. :func:`solve_jensen` keeps the problems it
 builds (:data:`PROBLEM_CACHE_SIZE`, keyed by everything but the delays) with the delay scalars of Phi (h,
 h^2, h_max - h_min and its square) as cvxpy parameters, so cvxpy compiles each structure once (DPP); with a
-decay rate the vertices scale by e^{lambda h} and nothing is kept (``benchmarks/bench_dstar_reuse.py``).
+decay rate the vertices scale by e^{lambda h} and nothing is kept, nor is a problem whose Phi is larger than
+:data:`PROBLEM_CACHE_MAX_DIMENSION` (``benchmarks/bench_dstar_reuse.py``).
 
 A structured certificate is a particular certificate of the same dynamics: :func:`solve_jensen` returns the
 full-size matrices (zero off the blocks) with the output-reduced system they certify, and the same
@@ -535,6 +536,9 @@ def cone_sizes(system: DelaySystem) -> list[int]:
 #: Parametrised problems kept for reuse: a d* bisection solves one structure at many delay bounds, and with the
 #: delays as cvxpy parameters (DPP) cvxpy compiles it once; compilation was about 80 % of a solve's time.
 PROBLEM_CACHE_SIZE = 8
+#: Larger problems are built afresh each time: their solve, not their compilation, is the cost (Phi of size 60:
+#: 8 s a solve, 0.91x with reuse, benchmarks/bench_dstar_reuse.py), and a kept one holds its memory.
+PROBLEM_CACHE_MAX_DIMENSION = 48
 _PROBLEMS: OrderedDict[bytes, _Built] = OrderedDict()
 
 
@@ -579,10 +583,12 @@ def _structure_key(system: DelaySystem, decay_rate: float, structure: str, label
 
 def _problem(system: DelaySystem, decay_rate: float, structure: str, labels, out_labels) -> _Built:
     """The problem of :func:`solve_jensen` on ``system``, from the cache when one of the same structure was built
-    (its delays are parameters then; at a decay rate > 0 nothing is cached)."""
+    (its delays are parameters then; at a decay rate > 0, or above :data:`PROBLEM_CACHE_MAX_DIMENSION`, nothing is
+    cached)."""
     import cvxpy as cp
 
-    key = _structure_key(system, decay_rate, structure, labels) if decay_rate == 0 else None
+    small = lmi_dimension(system) <= PROBLEM_CACHE_MAX_DIMENSION
+    key = _structure_key(system, decay_rate, structure, labels) if decay_rate == 0 and small else None
     if key is not None and key in _PROBLEMS:
         _PROBLEMS.move_to_end(key)
         return _PROBLEMS[key]
