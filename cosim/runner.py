@@ -176,7 +176,7 @@ def updraft_events(scenario) -> list[Event]:
     return [Event("preflight", "environment", 0.0, "warning", (), (
         f"in the run's {env.turbulence_class} turbulence at {up['height_m']:.0f} m (sigma_w = {up['sigma_w_mps']:.2f} "
         f"m/s, L_w = {up['L_w_m']:.0f} m) an updraft of {up['updraft_mps']:.2f} m/s, sustained over "
-        f"{up['L_w_m'] / (2 * up['airspeed_mps']):.1f} s, comes with even odds within {scenario.duration_s:g} s; "
+        f"{up['sustained_s']:.1f} s, comes with even odds within {scenario.duration_s:g} s; "
         f"holding its height in it a UAV at {up['airspeed_mps']:.1f} m/s gains "
         f"{up['along_gain_mps2']:.2f} m/s^2 along its path, more than the {braking:.2f} m/s^2 its drag takes away at "
         "zero thrust: expect UAVs to run ahead of their slots while it lasts (the point masses fly no turbulence)"),

@@ -294,8 +294,8 @@ def run_updraft(scenario) -> dict[str, float] | None:
     Returns
     -------
     dict
-        ``sigma_w_mps``, ``L_w_m``, ``height_m``, ``airspeed_mps``, ``updraft_mps`` (the median sustained
-        maximum) and ``along_gain_mps2`` (g w / V).
+        ``sigma_w_mps``, ``L_w_m``, ``height_m``, ``airspeed_mps``, ``sustained_s`` (L_w / (2 V)),
+        ``updraft_mps`` (the median sustained maximum) and ``along_gain_mps2`` (g w / V).
     """
     env = scenario.environment
     w20 = env.turbulence_w20_mps
@@ -306,7 +306,7 @@ def run_updraft(scenario) -> dict[str, float] | None:
     v = reference_airspeed_mps(scenario)
     w = median_sustained_updraft(sigma_w, length, v, float(scenario.duration_s))
     return {"sigma_w_mps": sigma_w, "L_w_m": length, "height_m": height, "airspeed_mps": v,
-            "updraft_mps": w, "along_gain_mps2": G0 * w / v}
+            "sustained_s": length / (2.0 * v), "updraft_mps": w, "along_gain_mps2": G0 * w / v}
 
 
 def median_sustained_updraft(sigma_w: float, length_m: float, airspeed_mps: float, duration_s: float,

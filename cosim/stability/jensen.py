@@ -563,18 +563,17 @@ class _Built:
                 self.params[k][name].value = value
 
 
-def _structure_key(system: DelaySystem, decay_rate: float, structure: str, labels) -> bytes:
-    """Everything the problem depends on but the delay bounds: matrices, rates, which delays are constant or
-    zero, which fixed-delay samples the layout shares, the structure and the agent labels."""
-    h = hashlib.sha256(repr((structure, decay_rate, system.a.shape)).encode())
+def _structure_key(system: DelaySystem, lay: _Layout, structure: str, labels) -> bytes:
+    """Everything a problem without decay rate depends on but the delay bounds: matrices, rates, which delays are
+    constant or zero, which fixed-delay samples the layout ``lay`` shares, the structure and the agent labels."""
+    h = hashlib.sha256(repr((structure, system.a.shape)).encode())
     h.update(np.ascontiguousarray(system.a).tobytes())
     for ch in system.channels:
         for m in (*ch.b_vertices, ch.c):
             h.update(repr(m.shape).encode() + np.ascontiguousarray(m).tobytes())
         h.update(repr((ch.rate, ch.constant, ch.h_min == 0)).encode())
-    lay = _Layout(system)
-    ends = sorted((k, "min" if hv == ch.h_min else "max", b) for (k, hv), b in lay.fixed_of.items()
-                  for ch in [system.channels[k]])
+    # fixed-delay samples named by the end of their channel's interval they hold, not by the delay's value
+    ends = sorted((k, "min" if hv == system.channels[k].h_min else "max", b) for (k, hv), b in lay.fixed_of.items())
     h.update(repr((ends, [s for _n, s in lay.blocks])).encode())
     if labels is not None:
         h.update(np.asarray(labels).tobytes())
@@ -587,8 +586,9 @@ def _problem(system: DelaySystem, decay_rate: float, structure: str, labels, out
     cached)."""
     import cvxpy as cp
 
-    small = lmi_dimension(system) <= PROBLEM_CACHE_MAX_DIMENSION
-    key = _structure_key(system, decay_rate, structure, labels) if decay_rate == 0 and small else None
+    lay = _Layout(system)
+    small = lay.size <= PROBLEM_CACHE_MAX_DIMENSION
+    key = _structure_key(system, lay, structure, labels) if decay_rate == 0 and small else None
     if key is not None and key in _PROBLEMS:
         _PROBLEMS.move_to_end(key)
         return _PROBLEMS[key]
@@ -603,7 +603,6 @@ def _problem(system: DelaySystem, decay_rate: float, structure: str, labels, out
         v, blocks, readers = _full_variables(shapes)
     else:
         v, blocks, readers = _agent_variables(system, shapes, labels, out_labels)
-    lay = _Layout(system)
     t = cp.Variable(name="t")
     cons = [b >> t * np.eye(b.shape[0]) for k in blocks if shapes[k][1] for b in blocks[k]]
     cons += [rc >> t * np.eye(rc.shape[0]) for rc in _reciprocal_blocks(system, v, blocks, structure)]
