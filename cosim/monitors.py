@@ -472,10 +472,10 @@ def saturation_events(traj: Trajectory, model: str, cfg) -> tuple[dict[str, Any]
 
 def _thrust_side(traj: Trajectory, window: np.ndarray, i: int) -> tuple[str, dict[str, float]]:
     """Which side of the thrust range UAV ``i`` sat at in ``window`` while flagged (from guidance's thrust target:
-    zero thrust, the brake of last resort, or full thrust), and with a wind record the mean vertical wind over
-    its zero-thrust samples: in rising air an aircraft holding its height glides down through the air, and the
-    weight's share along its path can outweigh the drag, leaving it no way to slow down. ``("", {})`` without
-    guidance's thrust target (the point masses)."""
+    zero thrust, the brake of last resort, or full thrust), and with a wind record that moves vertically the mean
+    vertical wind over its zero-thrust samples: in rising air an aircraft holding its height glides down through
+    the air, and the weight's share along its path can outweigh the drag, leaving it no way to slow down.
+    ``("", {})`` without guidance's thrust target (the point masses)."""
     cmd = traj.channels.get("cmd_thrust_n")
     flag = traj.channels.get("sat_thrust")
     if cmd is None or flag is None:
@@ -488,7 +488,8 @@ def _thrust_side(traj: Trajectory, window: np.ndarray, i: int) -> tuple[str, dic
     figures = {"zero_thrust_share": share_zero}
     text = f" (at zero thrust {100 * share_zero:.0f} % of it, full thrust {100 * (1 - share_zero):.0f} %"
     wind = traj.channels.get("wind_d_mps")
-    if wind is not None and zero.any() and np.isfinite(wind[zero, i]).all():
+    # still air (or a steady horizontal wind) logs a vertical wind of exactly 0: nothing to tell then
+    if wind is not None and zero.any() and np.isfinite(wind[zero, i]).all() and np.any(wind[zero, i] != 0.0):
         up = -float(np.mean(wind[zero, i]))
         figures["mean_updraft_at_zero_thrust_mps"] = up
         text += f"; at zero thrust the air rose {up:.1f} m/s on average" if up > 0 else (
