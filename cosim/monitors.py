@@ -470,6 +470,11 @@ def saturation_events(traj: Trajectory, model: str, cfg) -> tuple[dict[str, Any]
     return summary, events
 
 
+#: A vertical wind below this (m/s) is still air: the fleet's wind record carries round-off of the frame
+#: rotations there (measured: 3e-15 m/s in still air), far below any air motion worth a word.
+STILL_AIR_MPS = 1e-6
+
+
 def _thrust_side(traj: Trajectory, window: np.ndarray, i: int) -> tuple[str, dict[str, float]]:
     """Which side of the thrust range UAV ``i`` sat at in ``window`` while flagged (from guidance's thrust target:
     zero thrust, the brake of last resort, or full thrust), and with a wind record that moves vertically the mean
@@ -488,8 +493,8 @@ def _thrust_side(traj: Trajectory, window: np.ndarray, i: int) -> tuple[str, dic
     figures = {"zero_thrust_share": share_zero}
     text = f" (at zero thrust {100 * share_zero:.0f} % of it, full thrust {100 * (1 - share_zero):.0f} %"
     wind = traj.channels.get("wind_d_mps")
-    # still air (or a steady horizontal wind) logs a vertical wind of exactly 0: nothing to tell then
-    if wind is not None and zero.any() and np.isfinite(wind[zero, i]).all() and np.any(wind[zero, i] != 0.0):
+    if (wind is not None and zero.any() and np.isfinite(wind[zero, i]).all()
+            and np.max(np.abs(wind[zero, i])) > STILL_AIR_MPS):
         up = -float(np.mean(wind[zero, i]))
         figures["mean_updraft_at_zero_thrust_mps"] = up
         text += f"; at zero thrust the air rose {up:.1f} m/s on average" if up > 0 else (

@@ -263,7 +263,7 @@ def test_thrust_saturation_says_which_side_and_the_air_it_was_in():
     assert first.figures["mean_updraft_at_zero_thrust_mps"] == pytest.approx(2.0)
     assert "at zero thrust 25 % of it, full thrust 75 %; at zero thrust the air sank 0.5 m/s" in second.message
     still = Trajectory(t, q, q.copy(), q.copy(), {"sat_thrust": sat, "cmd_thrust_n": cmd,
-                                                   "wind_d_mps": np.zeros((t.size, 2))})
+                                                   "wind_d_mps": np.full((t.size, 2), 3e-15)})  # round-off
     _summary, events = saturation_events(still, "jsbsim", MonitorsConfig())
     assert all("the air" not in e.message and "zero thrust" in e.message for e in events)  # still air: no wind
     q_only = Trajectory(t, q, q.copy(), q.copy(), {"sat_thrust": sat})  # the point masses: no thrust target
